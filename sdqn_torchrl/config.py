@@ -52,6 +52,13 @@ class CollisionConfig:
 
 
 @dataclass
+class StallConfig:
+    """Training-time truncation of episodes without progress (:class:`~sdqn_torchrl.transforms.StallLimit`)."""
+
+    steps: int = 0  # steps without any leg target reached before truncation; 0 = off (paper)
+
+
+@dataclass
 class ShapingConfig:
     """Distance shaping (:class:`~sdqn_torchrl.transforms.DistanceShaping`), the paper's eq. 2."""
 
@@ -170,6 +177,12 @@ class DistillConfig:
     lr: float = 3e-4
     batch_size: int = 256
     init_from: str = "teacher"  # "student": continue from the run's student.pt
+    # SNN-aware fine-tuning after distillation (training/spiking_finetune.py): epochs of
+    # cross-entropy through the converted SNN (cfg.convert's T, k, spike mode); 0 = the paper's
+    # recipe (distil, then convert). distill.epochs=0 with init_from=student runs this stage alone.
+    snn_epochs: int = 0
+    snn_lr: float = 1e-4
+    snn_batch_size: int = 128
 
 
 @dataclass
@@ -204,6 +217,7 @@ class TrainConfig:
 
     env: EnvConfig = field(default_factory=EnvConfig)
     collision: CollisionConfig = field(default_factory=CollisionConfig)
+    stall: StallConfig = field(default_factory=StallConfig)
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     model: ModelConfig = field(default_factory=ModelConfig)

@@ -7,7 +7,7 @@ conversion: it only needs a TorchRL env whose root keys are the RMFS job keys an
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 from tensordict import TensorDictBase
@@ -35,6 +35,9 @@ class JobMetrics:
         stuck: the run was stopped early because the policy repeated a state within a leg
             (deterministic policies loop forever then) or made no progress for ``stall_steps``.
         steps: env steps simulated for this job.
+        legs_completed: leg targets reached (pod picked up, delivered to a station, returned:
+            three legs per pod), summed over AGVs. A partial-progress signal: completion degree
+            stays at 0 until a whole pod cycle works, legs show a policy that gets part of it.
     """
 
     completion_degree: list[float]
@@ -45,6 +48,7 @@ class JobMetrics:
     safety_overrides: list[int]
     stuck: list[bool]
     steps: list[int]
+    legs_completed: list[int] = field(default_factory=list)
 
     def summary(self) -> dict[str, float]:
         """Means over jobs; action length and makespan over finished jobs only (nan if none)."""
@@ -60,6 +64,7 @@ class JobMetrics:
             "collisions": sum(self.collisions) / n,
             "safety_overrides": sum(self.safety_overrides) / n,
             "stuck_fraction": sum(self.stuck) / n,
+            "legs_completed": sum(self.legs_completed) / n if self.legs_completed else math.nan,
         }
 
     def to_dict(self) -> dict:
@@ -143,6 +148,7 @@ def evaluate_policy(
     collisions = torch.zeros(n, dtype=torch.int64, device=dev)
     overrides = torch.zeros(n, dtype=torch.int64, device=dev)
     steps = torch.zeros(n, dtype=torch.int64, device=dev)
+    legs = torch.zeros(n, dtype=torch.int64, device=dev)
     since_goal = torch.zeros(n, dtype=torch.int64, device=dev)
     returned = flat(td.get("pods_returned"))[:, 0].clone()
     history = torch.full((n, window), -1, dtype=torch.int64, device=dev)
@@ -160,7 +166,9 @@ def evaluate_policy(
             td = policy(td)
             td = env.step(td)
             nxt = td.get("next")
-            goal = flat(nxt.get(("agents", "goal_reached"))).any(-1)
+            goals = flat(nxt.get(("agents", "goal_reached")))
+            goal = goals.any(-1)
+            legs += torch.where(active, goals.sum(-1), 0)
             coll = flat(nxt.get(("agents", "collision"))).sum(-1)
             collisions += torch.where(active, coll, 0)
             action_length += torch.where(active, busy.sum(-1), 0)
@@ -204,4 +212,5 @@ def evaluate_policy(
         safety_overrides=overrides.tolist(),
         stuck=stuck.tolist(),
         steps=steps.tolist(),
+        legs_completed=legs.tolist(),
     )

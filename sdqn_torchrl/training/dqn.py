@@ -533,7 +533,9 @@ def record_evaluation(
 
 def _write_eval(run_dir: Path, rows: list[dict]) -> None:
     with (run_dir / "eval.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        # Union of the rows' keys: a run resumed by a newer version may log more columns.
+        fields = list(dict.fromkeys(k for row in rows for k in row))
+        writer = csv.DictWriter(f, fieldnames=fields, restval="")
         writer.writeheader()
         writer.writerows(rows)
 

@@ -13,6 +13,7 @@ from sdqn_torchrl.transforms import (
     CollisionAllowance,
     DistanceShaping,
     SafetyFilter,
+    StallLimit,
 )
 
 __all__ = ["make_env", "make_eval_env", "observation_channels"]
@@ -72,6 +73,8 @@ def make_env(
         transforms.append(SafetyFilter())
     if collision_limit:
         transforms.append(CollisionAllowance(cfg.collision.limit, penalty=cfg.collision.penalty))
+        if cfg.stall.steps > 0:
+            transforms.append(StallLimit(cfg.stall.steps))
     if cfg.shaping.enabled if shaping is None else shaping:
         fields = None
         if cfg.shaping.distance == "path":

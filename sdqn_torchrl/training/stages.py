@@ -115,19 +115,46 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         raise ValueError(
             f"distill.init_from must be 'teacher' or 'student', got {cfg.distill.init_from!r}"
         )
-    student, report = distill(
-        teacher,
-        train["observation"],
-        student=student,
-        teacher_q=train["q_values"],
-        holdout_fraction=0.1,
-        epochs=cfg.distill.epochs,
-        lr=cfg.distill.lr,
-        batch_size=cfg.distill.batch_size,
-        seed=cfg.seed,
-        device=cfg.device,
-        progress=cfg.progress,
-    )
+    if cfg.distill.epochs > 0:
+        student, report = distill(
+            teacher,
+            train["observation"],
+            student=student,
+            teacher_q=train["q_values"],
+            holdout_fraction=0.1,
+            epochs=cfg.distill.epochs,
+            lr=cfg.distill.lr,
+            batch_size=cfg.distill.batch_size,
+            seed=cfg.seed,
+            device=cfg.device,
+            progress=cfg.progress,
+        )
+    elif student is None:
+        raise ValueError(
+            "distill.epochs=0 skips distillation, which needs a student to start from: pass "
+            "distill.init_from=student (the run's student.pt) or distill.epochs >= 1"
+        )
+    else:
+        report = {"skipped": "distill.epochs=0: continued from the run's student.pt"}
+    if cfg.distill.snn_epochs > 0:
+        from sdqn_torchrl.training.spiking_finetune import spiking_finetune
+
+        student, report["snn_finetune"] = spiking_finetune(
+            student.train(),
+            train["observation"],
+            train["q_values"].reshape(-1, train["q_values"].shape[-1]).argmax(-1),
+            timesteps=cfg.convert.timesteps,
+            first_layer_scale=cfg.convert.first_layer_scale,
+            spike_mode=cfg.convert.spike_mode,
+            readout=cfg.convert.readout,
+            epochs=cfg.distill.snn_epochs,
+            lr=cfg.distill.snn_lr,
+            batch_size=cfg.distill.snn_batch_size,
+            holdout_fraction=0.1,
+            seed=cfg.seed,
+            device=cfg.device,
+            progress=cfg.progress,
+        )
     torch.save(
         {"state_dict": student.state_dict(), "architecture": student.architecture()},
         run_dir / "student.pt",

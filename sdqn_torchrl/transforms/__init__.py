@@ -3,6 +3,7 @@
 * :class:`CollisionAllowance`: collision-allowing exploration (Algorithm 1).
 * :class:`BinaryMapEncoder`: the SNN-friendly binary state planes.
 * :class:`DistanceShaping`: the distance-based shaped reward (eq. 2).
+* :class:`StallLimit`: truncates training episodes that stop reaching targets.
 * :class:`SafetyFilter`: the deployment action detection (colliding moves become "stay").
 
 Each one is a :class:`torchrl.envs.Transform` whose keys are constructor arguments (defaults: the
@@ -15,5 +16,12 @@ from sdqn_torchrl.transforms.collision import CollisionAllowance
 from sdqn_torchrl.transforms.encoding import BinaryMapEncoder
 from sdqn_torchrl.transforms.safety import SafetyFilter
 from sdqn_torchrl.transforms.shaping import DistanceShaping
+from sdqn_torchrl.transforms.stall import StallLimit
 
-__all__ = ["BinaryMapEncoder", "CollisionAllowance", "DistanceShaping", "SafetyFilter"]
+__all__ = [
+    "BinaryMapEncoder",
+    "CollisionAllowance",
+    "DistanceShaping",
+    "SafetyFilter",
+    "StallLimit",
+]

@@ -111,11 +111,13 @@ def test_metrics_match_a_direct_count(seed):
     busy_steps = torch.zeros(3, dtype=torch.int64)
     collisions = torch.zeros(3, dtype=torch.int64)
     finished_at = torch.full((3,), -1)
+    legs = torch.zeros(3, dtype=torch.int64)
     for t in range(400):
         active = finished_at < 0
         busy_steps += torch.where(active, (td["agents", "phase"].squeeze(-1) != 3).sum(-1), 0)
         td = env2.step(policy(td))
         collisions += torch.where(active, td["next", "agents", "collision"].sum((-1, -2)), 0)
+        legs += torch.where(active, td["next", "agents", "goal_reached"].sum((-1, -2)), 0)
         done_now = active & (td["next", "pods_returned"].squeeze(-1) == layout.num_pods)
         finished_at = torch.where(done_now, t + 1, finished_at)
         if (finished_at >= 0).all():
@@ -127,3 +129,7 @@ def test_metrics_match_a_direct_count(seed):
             assert metrics.makespan[i] == finished_at[i]
             assert metrics.action_length[i] == busy_steps[i]
         assert metrics.collisions[i] == collisions[i]
+        assert metrics.legs_completed[i] == legs[i]
+        # three legs per returned pod, plus the current pod's legs done so far
+        returned = round(metrics.completion_degree[i] * layout.num_pods)
+        assert 3 * returned <= legs[i] <= 3 * returned + 2 * env.num_agvs
