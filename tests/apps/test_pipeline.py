@@ -122,3 +122,18 @@ def test_distillation_can_continue_from_the_student(pipeline_run):
     assert 0.0 <= report["final_agreement"] <= 1.0
     with pytest.raises(ValueError, match="init_from"):
         stages.stage_distill(_cfg([*TINY, "distill.init_from=nope"]), run_dir)
+
+
+def test_snn_aware_finetuning_stage_alone(pipeline_run):
+    _, run_dir, _ = pipeline_run
+    over = [*TINY, "distill.init_from=student", "distill.epochs=0", "distill.snn_epochs=1"]
+    report = stages.stage_distill(_cfg(over), run_dir)
+    tuned = report["snn_finetune"]
+    assert tuned["config"]["first_layer_scale"] == 7.0 and tuned["config"]["timesteps"] == 4
+    assert len(tuned["history"]) == 1 and 0.0 <= tuned["final_agreement"] <= 1.0
+    assert json.loads((run_dir / "distill.json").read_text())["snn_finetune"]["best_epoch"] in (
+        0,
+        1,
+    )
+    with pytest.raises(ValueError, match="distill.epochs=0 skips distillation"):
+        stages.stage_distill(_cfg([*TINY, "distill.epochs=0"]), run_dir)
