@@ -435,6 +435,16 @@ def summary_table(run_dir: Path) -> str:
                     f"teacher/student {key.replace('_', ' ')} ({d.get('agreement_on', '')})",
                     d[key],
                 )
+        tuned = d.get("snn_finetune")
+        if tuned:
+            c = tuned["config"]
+            where = f"T={c['timesteps']}, k={c['first_layer_scale']:g}, {c['spike_mode']}"
+            for key in ("initial_agreement", "final_agreement"):
+                add(
+                    "SNN-aware fine-tuning",
+                    f"teacher/SNN {key.replace('_', ' ')} ({where}, held-out)",
+                    tuned[key],
+                )
     if (run_dir / "snn.json").exists():
         s = json.loads((run_dir / "snn.json").read_text())
         add(
