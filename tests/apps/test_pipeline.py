@@ -131,9 +131,8 @@ def test_snn_aware_finetuning_stage_alone(pipeline_run):
     tuned = report["snn_finetune"]
     assert tuned["config"]["first_layer_scale"] == 7.0 and tuned["config"]["timesteps"] == 4
     assert len(tuned["history"]) == 1 and 0.0 <= tuned["final_agreement"] <= 1.0
-    assert json.loads((run_dir / "distill.json").read_text())["snn_finetune"]["best_epoch"] in (
-        0,
-        1,
-    )
+    saved = json.loads((run_dir / "distill.json").read_text())
+    assert saved["snn_finetune"]["best_epoch"] in (0, 1)
+    assert "| SNN-aware fine-tuning | teacher/SNN final agreement" in stages.summary_table(run_dir)
     with pytest.raises(ValueError, match="distill.epochs=0 skips distillation"):
         stages.stage_distill(_cfg([*TINY, "distill.epochs=0"]), run_dir)
