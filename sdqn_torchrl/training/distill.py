@@ -55,6 +55,22 @@ def _module_device(net: nn.Module) -> torch.device:
     return next((p.device for p in net.parameters()), torch.device("cpu"))
 
 
+def holdout_split(
+    n: int, fraction: float, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Random ``(train, evaluation, num_heldout)`` index split of ``n`` states.
+
+    At least one state on each side when ``fraction > 0``; with ``fraction == 0`` the evaluation
+    indices are the training ones.
+    """
+    perm = torch.randperm(n, generator=generator)
+    n_heldout = int(round(n * fraction))
+    if fraction > 0:
+        n_heldout = min(max(n_heldout, 1), n - 1)
+    heldout_idx, train_idx = perm[:n_heldout], perm[n_heldout:]
+    return train_idx, (heldout_idx if n_heldout else train_idx), n_heldout
+
+
 def _batched(net: nn.Module, obs: torch.Tensor, batch_size: int, device) -> torch.Tensor:
     with torch.no_grad():
         return torch.cat(
@@ -166,12 +182,7 @@ def distill(
     num_actions = teacher_q.shape[-1]
 
     generator = torch.Generator().manual_seed(int(seed))
-    perm = torch.randperm(n, generator=generator)
-    n_heldout = int(round(n * holdout_fraction))
-    if holdout_fraction > 0:
-        n_heldout = min(max(n_heldout, 1), n - 1)
-    heldout_idx, train_idx = perm[:n_heldout], perm[n_heldout:]
-    eval_idx = heldout_idx if n_heldout else train_idx
+    train_idx, eval_idx, n_heldout = holdout_split(n, holdout_fraction, generator)
 
     student = bias_free_copy(teacher) if student is None else student
     student = student.to(device)

@@ -26,6 +26,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from sdqn_torchrl.modules.snn import SpikingQNet
+from sdqn_torchrl.training.distill import holdout_split
 
 __all__ = ["spiking_finetune"]
 
@@ -138,12 +139,7 @@ def spiking_finetune(
     snn.requires_grad_(True)
 
     generator = torch.Generator().manual_seed(int(seed))
-    perm = torch.randperm(n, generator=generator)
-    n_heldout = int(round(n * holdout_fraction))
-    if holdout_fraction > 0:
-        n_heldout = min(max(n_heldout, 1), n - 1)
-    heldout_idx, train_idx = perm[:n_heldout], perm[n_heldout:]
-    eval_idx = heldout_idx if n_heldout else train_idx
+    train_idx, eval_idx, n_heldout = holdout_split(n, holdout_fraction, generator)
     eval_obs, eval_labels = obs[eval_idx], labels[eval_idx]
 
     def agreement() -> float:

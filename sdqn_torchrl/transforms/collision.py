@@ -7,15 +7,13 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
-from torchrl.data import Bounded, Composite
-from torchrl.envs.transforms import Transform
 
-from sdqn_torchrl.transforms._utils import batch_view, reset_mask
+from sdqn_torchrl.transforms._counter import EpisodeCounter
 
 __all__ = ["CollisionAllowance"]
 
 
-class CollisionAllowance(Transform):
+class CollisionAllowance(EpisodeCounter):
     """Lets an episode survive up to ``limit`` collisions, then terminates it (paper, Algorithm 1).
 
     The wrapped env reports, per step and per agent, whether the attempted move was blocked
@@ -65,7 +63,7 @@ class CollisionAllowance(Transform):
         True
     """
 
-    invertible = False
+    done_leaves = ("done", "terminated")
 
     def __init__(
         self,
@@ -81,59 +79,11 @@ class CollisionAllowance(Transform):
                 f"CollisionAllowance: limit must be a non-negative integer, got {limit!r}. "
                 "Use limit=0 for 'the first collision ends the episode'."
             )
-        super().__init__(in_keys=[unravel_key(collision_key)], out_keys=[unravel_key(count_key)])
+        super().__init__(collision_key, count_key, done_keys)
         self.limit = int(limit)
         self.collision_key = unravel_key(collision_key)
-        self.count_key = unravel_key(count_key)
         self.reward_key = unravel_key(reward_key)
         self.penalty = None if penalty is None else float(penalty)
-        self._done_keys_arg = None if done_keys is None else [unravel_key(k) for k in done_keys]
-        self._done_keys = self._done_keys_arg
-
-    @property
-    def done_keys(self) -> list[NestedKey]:
-        """The done-like entries the transform sets when the limit is exceeded."""
-        if self._done_keys is not None:
-            return self._done_keys
-        if self.parent is None:
-            raise RuntimeError(
-                "CollisionAllowance: done_keys can only be discovered once the transform is "
-                "attached to an env; pass done_keys=[...] to use it stand-alone."
-            )
-        keys = [
-            unravel_key(key)
-            for key in self.parent.full_done_spec.keys(True, True)
-            if (key if isinstance(key, str) else key[-1]) in ("done", "terminated")
-        ]
-        if not keys:
-            raise KeyError(
-                "CollisionAllowance: the parent env declares no 'done'/'terminated' entry in its "
-                "done spec; pass done_keys=[...] explicitly."
-            )
-        self._done_keys = keys
-        return keys
-
-    def set_container(self, container) -> None:
-        # discovered done keys belong to the previous parent
-        self._done_keys = self._done_keys_arg
-        super().set_container(container)
-
-    def _reset(
-        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-    ) -> TensorDictBase:
-        batch_size = tensordict_reset.batch_size
-        reset = reset_mask(tensordict, batch_size, tensordict_reset.device)
-        count = tensordict.get(self.count_key, None)
-        if count is None:
-            count = torch.zeros((*batch_size, 1), dtype=torch.int64, device=reset.device)
-        # only the environments being reset start again from zero
-        tensordict_reset.set(self.count_key, torch.where(reset, 0, count))
-        return tensordict_reset
-
-    def _reset_on_native_autoreset(
-        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-    ) -> TensorDictBase:
-        return self._reset(tensordict, tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         collision = next_tensordict.get(self.collision_key, None)
@@ -143,12 +93,7 @@ class CollisionAllowance(Transform):
                 "collision_key= to the env's boolean per-step collision entry."
             )
         batch_size = next_tensordict.batch_size
-        count = tensordict.get(self.count_key, None)
-        if count is None:
-            raise KeyError(
-                f"CollisionAllowance: {self.count_key!r} is missing from the input tensordict. "
-                "Step from the output of env.reset() (or a step_mdp of the previous step)."
-            )
+        count = self.previous_count(tensordict)
         collided_steps = collision.reshape(*batch_size, -1).sum(-1, keepdim=True)
         count = count + collided_steps
         next_tensordict.set(self.count_key, count)
@@ -165,46 +110,8 @@ class CollisionAllowance(Transform):
                 self.reward_key,
                 torch.where(collision.bool(), torch.full_like(reward, self.penalty), reward),
             )
-
-        exceeded = count > self.limit  # [*B, 1]
-        for key in self.done_keys:
-            flag = next_tensordict.get(key)
-            next_tensordict.set(key, flag | batch_view(exceeded, flag))
+        self.end_episodes(next_tensordict, count > self.limit)
         return next_tensordict
-
-    def _count_spec(self, batch_shape: torch.Size, device) -> Bounded:
-        return Bounded(
-            low=0,
-            high=torch.iinfo(torch.int64).max,
-            shape=(*batch_shape, 1),
-            dtype=torch.int64,
-            device=device,
-        )
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        observation_spec[self.count_key] = self._count_spec(
-            observation_spec.shape, observation_spec.device
-        )
-        return observation_spec
-
-    def transform_input_spec(self, input_spec: Composite) -> Composite:
-        input_spec = input_spec.clone()
-        # in the state spec too (as StepCounter does) so the count of step t is handed back to
-        # _step and _reset together with the action
-        if input_spec.get("full_state_spec", None) is None:
-            input_spec["full_state_spec"] = Composite(
-                shape=input_spec.shape, device=input_spec.device
-            )
-        input_spec["full_state_spec"][self.count_key] = self._count_spec(
-            input_spec.shape, input_spec.device
-        )
-        return input_spec
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raise NotImplementedError(
-            "CollisionAllowance counts collisions along an env's trajectory: it only works "
-            "inside a TransformedEnv (step/reset), not on stored batches."
-        )
 
     def __repr__(self) -> str:
         return (

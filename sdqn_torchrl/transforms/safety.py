@@ -7,11 +7,12 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
-from torchrl.data import Binary, Bounded, Categorical, Composite
+from torchrl.data import Binary, Categorical, Composite
 from torchrl.envs.transforms import Transform
 
 from sdqn_torchrl import _moves
 from sdqn_torchrl._moves import STAY, resolve_conflicts
+from sdqn_torchrl.transforms._counter import count_spec, with_state_entry
 from sdqn_torchrl.transforms._utils import reset_mask
 
 __all__ = ["SafetyFilter"]
@@ -188,15 +189,6 @@ class SafetyFilter(Transform):
     ) -> TensorDictBase:
         return self._reset(tensordict, tensordict_reset)
 
-    def _count_spec(self, shape: torch.Size, device) -> Bounded:
-        return Bounded(
-            low=0,
-            high=torch.iinfo(torch.int64).max,
-            shape=(*shape, 1),
-            dtype=torch.int64,
-            device=device,
-        )
-
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         try:
             agent_shape = observation_spec[self.position_key].shape[:-1]
@@ -206,7 +198,7 @@ class SafetyFilter(Transform):
                 "position_key= (and action_key=, action_mask_key=) to the env's entries."
             ) from err
         device = observation_spec.device
-        observation_spec[self.count_key] = self._count_spec(observation_spec.shape, device)
+        observation_spec[self.count_key] = count_spec(observation_spec.shape, device)
         observation_spec[self.override_key] = Binary(
             n=1, shape=(*agent_shape, 1), dtype=torch.bool, device=device
         )
@@ -217,15 +209,9 @@ class SafetyFilter(Transform):
         return observation_spec
 
     def transform_input_spec(self, input_spec: Composite) -> Composite:
-        input_spec = input_spec.clone()
-        if input_spec.get("full_state_spec", None) is None:
-            input_spec["full_state_spec"] = Composite(
-                shape=input_spec.shape, device=input_spec.device
-            )
-        input_spec["full_state_spec"][self.count_key] = self._count_spec(
-            input_spec.shape, input_spec.device
+        return with_state_entry(
+            input_spec, self.count_key, count_spec(input_spec.shape, input_spec.device)
         )
-        return input_spec
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         # outputs need no transformation: the filter acts on the way in

@@ -23,6 +23,7 @@ def test_public_api():
         "CollisionAllowance",
         "DistanceShaping",
         "SafetyFilter",
+        "StallLimit",
     ]
 
 
