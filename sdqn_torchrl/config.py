@@ -177,6 +177,7 @@ class DistillConfig:
     lr: float = 3e-4
     batch_size: int = 256
     init_from: str = "teacher"  # "student": continue from the run's student.pt
+    lr_schedule: str = "constant"  # "cosine": decay lr to 0 over the epochs
     # SNN-aware fine-tuning after distillation (training/spiking_finetune.py): epochs of
     # cross-entropy through the converted SNN (cfg.convert's T, k, spike mode); 0 = the paper's
     # recipe (distil, then convert). distill.epochs=0 with init_from=student runs this stage alone.

@@ -93,6 +93,7 @@ def distill(
     batch_size: int = 256,
     lr: float = 1e-4,
     weight_decay: float = 0.0,
+    lr_schedule: str = "constant",
     holdout_fraction: float = 0.1,
     keep_best: bool = True,
     seed: int = 0,
@@ -115,6 +116,8 @@ def distill(
         batch_size: states per Adam step.
         lr: Adam learning rate (small: the student starts at the teacher).
         weight_decay: Adam weight decay.
+        lr_schedule: ``"constant"`` or ``"cosine"`` (decays ``lr`` to 0 over all the epochs'
+            steps: the last epochs fit the teacher's close calls that a constant rate jitters).
         holdout_fraction: share of states held out to measure teacher/student agreement
             (0 to train on everything; the report then uses the training states).
         keep_best: return the weights of the epoch with the best held-out agreement (the first
@@ -155,6 +158,8 @@ def distill(
         raise ValueError(f"holdout_fraction must be in [0, 1), got {holdout_fraction!r}")
     if not (math.isfinite(lr) and lr > 0):
         raise ValueError(f"lr must be > 0, got {lr!r}")
+    if lr_schedule not in ("constant", "cosine"):
+        raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {lr_schedule!r}")
 
     nd = _event_ndim(teacher)
     if observations.dim() < nd + 1:
@@ -187,6 +192,12 @@ def distill(
     student = bias_free_copy(teacher) if student is None else student
     student = student.to(device)
     optimizer = torch.optim.Adam(student.parameters(), lr=lr, weight_decay=weight_decay)
+    steps_per_epoch = math.ceil(train_idx.numel() / int(batch_size))
+    scheduler = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=steps_per_epoch * int(epochs))
+        if lr_schedule == "cosine"
+        else None
+    )
     eval_obs, eval_labels = obs[eval_idx], labels[eval_idx]
 
     def evaluate() -> tuple[float, float]:
@@ -212,6 +223,8 @@ def distill(
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
             loss_sum += float(loss.detach()) * batch.numel()
             correct += int((logits.detach().argmax(-1) == y).sum())
         heldout_loss, agreement = evaluate()
@@ -249,6 +262,7 @@ def distill(
             "batch_size": int(batch_size),
             "lr": lr,
             "weight_decay": weight_decay,
+            "lr_schedule": lr_schedule,
             "holdout_fraction": holdout_fraction,
             "keep_best": keep_best,
             "seed": int(seed),

@@ -124,6 +124,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             holdout_fraction=0.1,
             epochs=cfg.distill.epochs,
             lr=cfg.distill.lr,
+            lr_schedule=cfg.distill.lr_schedule,
             batch_size=cfg.distill.batch_size,
             seed=cfg.seed,
             device=cfg.device,

@@ -155,3 +155,16 @@ def test_bad_arguments(kwargs, match):
     states = sparse_states(16)
     with pytest.raises(ValueError, match=match):
         distill(biased_teacher(states), states, progress=False, **kwargs)
+
+
+def test_cosine_schedule_and_bad_schedule():
+    states = sparse_states(64)
+    teacher = biased_teacher(states)
+    kwargs = dict(epochs=2, batch_size=16, lr=1e-3, seed=0, progress=False)
+    _, constant = distill(teacher, states, **kwargs)
+    _, cosine = distill(teacher, states, lr_schedule="cosine", **kwargs)
+    assert cosine["config"]["lr_schedule"] == "cosine"
+    # same first steps at the same lr, then smaller steps: the epochs' losses differ
+    assert cosine["history"][1]["train_loss"] != constant["history"][1]["train_loss"]
+    with pytest.raises(ValueError, match="lr_schedule must be"):
+        distill(teacher, states, lr_schedule="step", **kwargs)
