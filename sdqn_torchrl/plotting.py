@@ -73,13 +73,15 @@ def compare_runs(
     labels: Sequence[str] | None = None,
     out_png: str | Path | None = None,
     smooth: int = 10,
+    max_frames: float | None = None,
 ) -> str:
     """Plot the runs' greedy-evaluation and training curves against frames; return a markdown table.
 
     Panels: completion degree, legs completed per evaluation job (when logged), training reward per
     agent-step and collisions per agent-step (when the CSV logger ran; smoothed over ``smooth``
     points). The table has, per run, the frames, updates and wall clock of the last evaluation,
-    the best completion degree and the last row's metrics.
+    the best completion degree and the last row's metrics. ``max_frames`` cuts every run at the
+    same budget (rows and points beyond it are ignored), to compare runs of different lengths.
 
     Examples:
         >>> import tempfile, pathlib
@@ -92,7 +94,8 @@ def compare_runs(
     labels = list(labels) if labels is not None else [p.name for p in runs]
     if len(labels) != len(runs):
         raise ValueError(f"{len(labels)} labels for {len(runs)} runs")
-    evals = [load_eval(p) for p in runs]
+    limit = math.inf if max_frames is None else float(max_frames)
+    evals = [[r for r in load_eval(p) if r.get("frames", 0.0) <= limit] for p in runs]
 
     if out_png is not None:
         import matplotlib
@@ -109,7 +112,7 @@ def compare_runs(
             axes[1].plot(x, [r.get("legs_completed", math.nan) for r in rows], "o-", label=label)
         for label, run in zip(labels, runs):
             for ax, name in ((axes[2], "reward"), (axes[3], "collisions_per_step")):
-                pts = load_train_scalar(run, name)
+                pts = [(a, b) for a, b in load_train_scalar(run, name) if a <= limit]
                 if pts:
                     ax.plot([a for a, _ in pts], _smooth([b for _, b in pts], smooth), label=label)
         for ax, (title, _) in zip(axes, panels):

@@ -24,6 +24,8 @@ def test_table_reports_last_and_best_rows(tmp_path):
     table = compare_runs([tmp_path / "a", tmp_path / "b"], ["A", "B"]).splitlines()
     assert table[2] == "| A | 100 | 5 | 9 | 0.500 | 0.500 | 160.0 | 3600.0 | - |"
     assert table[3] == "| B | 100 | 5 | 8 | 0.200 | 0.100 | 40.0 | - | - |"
+    cut = compare_runs([tmp_path / "a"], ["A"], max_frames=50).splitlines()
+    assert cut[2] == "| A | 0 | 0 | 1 | 0.000 | 0.000 | 2.0 | - | - |"
 
 
 def test_sweep_directory_plot_and_cli(tmp_path):

@@ -22,13 +22,16 @@ def main(argv: list[str] | None = None) -> str:
         "--out", type=Path, default=None, help="writes <out>.png (curves) and <out>.md (table)"
     )
     parser.add_argument("--smooth", type=int, default=10, help="training-curve smoothing window")
+    parser.add_argument(
+        "--max-frames", type=float, default=None, help="cut every run at this many frames"
+    )
     args = parser.parse_args(argv)
     runs = find_runs(args.runs)
     png = None
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         png = args.out.with_suffix(".png")
-    table = compare_runs(runs, args.labels, png, smooth=args.smooth)
+    table = compare_runs(runs, args.labels, png, smooth=args.smooth, max_frames=args.max_frames)
     print(table)
     if args.out is not None:
         args.out.with_suffix(".md").write_text(table)
