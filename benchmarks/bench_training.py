@@ -151,17 +151,19 @@ def main(argv: list[str] | None = None) -> None:
             "",
             "| AGVs | collection frames/s (wall / cpu) | "
             + " | ".join(f"updates/s at batch {b} (wall / cpu)" for b in args.batch_sizes)
-            + " | preset training frames/s (wall) |",
+            + " | preset training frames/s (wall / cpu) |",
             "|" + "---|" * (3 + len(args.batch_sizes)),
         ]
         for agvs in args.agvs:
             r = bench(agvs, args.batch_sizes, args.collect_batches, args.updates)
             ups = r["updates"]
-            rate = None
+            tail = " | - |"
             if preset.batch_size in ups:
                 f, u = preset.frames_per_batch, preset.updates_per_batch
-                rate = f / (f / r["collect_fps"] + u / ups[preset.batch_size][0])
-            tail = f" | {rate:,.0f} |" if rate is not None else " | - |"
+                up_wall, up_cpu = ups[preset.batch_size]
+                wall = f / (f / r["collect_fps"] + u / up_wall)
+                cpu = f / (f / r["collect_fps_cpu"] + u / up_cpu)
+                tail = f" | {wall:,.0f} / {cpu:,.0f} |"
             row = (
                 f"| {agvs} | {r['collect_fps']:,.0f} / {r['collect_fps_cpu']:,.0f} | "
                 + " | ".join(f"{ups[b][0]:.1f} / {ups[b][1]:.1f}" for b in args.batch_sizes)
