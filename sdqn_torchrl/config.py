@@ -147,6 +147,8 @@ class EvalConfig:
     max_steps: int = 8_000
     seed: int = 12_345
     safety_filter: bool = False
+    # what replaces a colliding move: "stay" (the paper) or "best_safe" (best safe action)
+    safety_fallback: str = "stay"
 
 
 @dataclass

@@ -70,7 +70,7 @@ def make_env(
     )
     transforms = []
     if safety_filter:
-        transforms.append(SafetyFilter())
+        transforms.append(SafetyFilter(fallback=cfg.eval.safety_fallback))
     if collision_limit:
         transforms.append(CollisionAllowance(cfg.collision.limit, penalty=cfg.collision.penalty))
         if cfg.stall.steps > 0:

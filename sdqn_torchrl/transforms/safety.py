@@ -56,6 +56,12 @@ class SafetyFilter(Transform):
         count_key: cumulative override count per environment.
         override_key: per-agent flags of this step.
         executed_action_key: if not ``None``, the executed action is written there in ``"next"``.
+        fallback: what replaces a colliding move. ``"stay"`` (the paper's "changed to stop").
+            ``"best_safe"``: the agent's best-valued action (``action_value_key``, written by
+            a ``QValueActor``) that is safe given the others' moves, stay if none is. Why: after
+            a stop a deterministic policy sees (almost) the same state and picks the same
+            colliding move again, so one conversion error can freeze a single AGV for good.
+        action_value_key: per-action values ``[*B, A, K_policy]`` for ``fallback="best_safe"``.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -83,7 +89,15 @@ class SafetyFilter(Transform):
         count_key: NestedKey = "safety_overrides",
         override_key: NestedKey = ("agents", "safety_override"),
         executed_action_key: NestedKey | None = None,
+        fallback: str = "stay",
+        action_value_key: NestedKey = ("agents", "action_value"),
     ) -> None:
+        if fallback not in ("stay", "best_safe"):
+            raise ValueError(
+                f"SafetyFilter: fallback must be 'stay' (the paper) or 'best_safe', got {fallback!r}."
+            )
+        self.fallback = fallback
+        self.action_value_key = unravel_key(action_value_key)
         self.action_key = unravel_key(action_key)
         self.position_key = unravel_key(position_key)
         self.action_mask_key = None if action_mask_key is None else unravel_key(action_mask_key)
@@ -141,11 +155,43 @@ class SafetyFilter(Transform):
             if self.missing_tolerance:
                 return tensordict
             raise KeyError(f"SafetyFilter: no {self.action_key!r} in the step input.")
-        override = self.filter(action, tensordict)
+        executed = self.safe_action(action, tensordict)
         # tensordict is the shallow copy the base env steps with (TransformedEnv._step -> inv)
-        tensordict.set(self.action_key, torch.where(override, self.stay_action, action))
-        tensordict.set(self.override_key, override.unsqueeze(-1))
+        tensordict.set(self.action_key, executed)
+        tensordict.set(self.override_key, (executed != action).unsqueeze(-1))
         return tensordict
+
+    def safe_action(self, action: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
+        """The executed joint action ``[*B, A]``: ``action`` with every colliding move replaced."""
+        override = self.filter(action, tensordict)
+        if self.fallback == "stay" or not bool(override.any()):
+            return torch.where(override, self.stay_action, action)
+        values = tensordict.get(self.action_value_key, None)
+        if values is None:
+            raise KeyError(
+                f"SafetyFilter(fallback='best_safe') needs the policy's action values under "
+                f"{self.action_value_key!r} (a QValueActor writes them); set action_value_key= "
+                "or use fallback='stay'."
+            )
+        order = torch.sort(values, dim=-1, descending=True, stable=True).indices
+        current, todo = action, override
+        for rank in range(1, order.shape[-1]):
+            candidate = torch.where(todo, order[..., rank], current)
+            bad = self.filter(candidate, tensordict)
+            # a candidate that would stop an agent whose move was fine is refused (per env)
+            broke = (bad & ~todo).any(-1, keepdim=True)
+            accept = todo & ~bad & ~broke
+            current = torch.where(accept, candidate, current)
+            todo = todo & ~accept
+            if not bool(todo.any()):
+                break
+        executed = torch.where(todo, self.stay_action, current)
+        # fixpoint: a new stop can block an agent that meant to follow into the vacated cell
+        bad = self.filter(executed, tensordict)
+        while bool(bad.any()):
+            executed = torch.where(bad, self.stay_action, executed)
+            bad = self.filter(executed, tensordict)
+        return executed
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         # tensordict is the inverted input: it carries this step's filtered action and flags

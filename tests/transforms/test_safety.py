@@ -226,3 +226,70 @@ def test_rmfs_partial_reset():
     out = env.reset(td)
     assert out["safety_overrides"][1].item() == 0
     torch.testing.assert_close(out["safety_overrides"][[0, 2]], count[[0, 2]])
+
+
+def best_safe(positions, actions, values, mask=None):
+    a = len(positions)
+    agents = {
+        "position": torch.tensor(positions).view(1, a, 2),
+        "action": torch.tensor(actions).view(1, a),
+        "action_value": torch.tensor(values, dtype=torch.float32).view(1, a, -1),
+    }
+    kwargs = {"fallback": "best_safe"}
+    if mask is not None:
+        agents["action_mask"] = torch.tensor(mask).view(1, a, 5)
+    else:
+        kwargs["action_mask_key"] = None
+    td = TensorDict({"agents": TensorDict(agents, [1, a])}, [1])
+    out = SafetyFilter(**kwargs)._inv_call(td)
+    return out["agents", "action"].view(-1).tolist(), out["agents", "safety_override"].view(-1)
+
+
+def test_best_safe_fallback_takes_the_next_best_safe_move():
+    # one agent at (1,1); UP is masked (a wall): its second choice RIGHT is taken, not stay
+    mask = [[False, True, True, True, True]]
+    actions, override = best_safe([(1, 1)], [UP], [[3.0, 2.0, 1.0, 0.0]], mask)
+    assert actions == [RIGHT] and override.tolist() == [True]
+    # every move masked: stay
+    actions, _ = best_safe([(1, 1)], [UP], [[3.0, 2.0, 1.0, 0.0]], [[False] * 4 + [True]])
+    assert actions == [STAY]
+
+
+def test_best_safe_never_breaks_a_fine_agent_and_stays_collision_free():
+    # agent 0 at (1,0) wants RIGHT into (1,1) where agent 1 stays: refused; its next choice
+    # DOWN is free. Agent 1 stays (chose it). A candidate into agent 2's target is refused.
+    actions, override = best_safe(
+        [(1, 0), (1, 1), (0, 2)],
+        [RIGHT, STAY, DOWN],
+        [[0.0, 3.0, 2.0, 1.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 3.0, 0.0]],
+    )
+    assert actions[0] == DOWN and actions[1:] == [STAY, DOWN]
+    assert override.tolist() == [True, False, False]
+
+
+def test_rmfs_best_safe_random_values_never_collide():
+    env = TransformedEnv(
+        rmfs.RMFSEnv(layout="paper", num_agvs=8, batch_size=[32], num_actions=4, seed=0),
+        SafetyFilter(fallback="best_safe"),
+    )
+    td = env.reset()
+    generator = torch.Generator().manual_seed(0)
+    stays = 0
+    for _ in range(60):
+        values = torch.rand(32, 8, 4, generator=generator)
+        td["agents", "action_value"] = values
+        td["agents", "action"] = values.argmax(-1)
+        step, td = env.step_and_maybe_reset(td)
+        assert not step["next", "agents", "collision"].any()
+        stays += int(
+            (step["next", "agents", "position"] == step["agents", "position"]).all(-1).sum()
+        )
+    assert stays < 32 * 8 * 60 * 0.5  # it mostly finds another move instead of stopping
+    with pytest.raises(KeyError, match="action values"):
+        td = env.reset()
+        td["agents", "action"] = torch.zeros(32, 8, dtype=torch.int64)
+        for _ in range(20):  # some move will need a fallback
+            _, td = env.step_and_maybe_reset(td)
+            td["agents", "action"] = torch.zeros(32, 8, dtype=torch.int64)
+    with pytest.raises(ValueError, match="fallback must be"):
+        SafetyFilter(fallback="random")
