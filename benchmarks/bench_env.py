@@ -27,6 +27,7 @@ from pathlib import Path
 
 import torch
 import torchrl
+from _common import load_average
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
@@ -81,15 +82,9 @@ def measure(env: EnvBase, steps: int, repeats: int) -> dict:
     return {"wall": best_wall, "cpu": best_cpu}
 
 
-def load() -> str:
-    if not hasattr(os, "getloadavg"):
-        return "n/a"
-    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
-
-
 def tables(args) -> str:
     """The markdown sections for the current torch thread count."""
-    load_start = load()
+    load_start = load_average()
     columns = [(layout, a) for layout in args.layouts for a in args.agvs]
     header = "| N | " + " | ".join(f"{layout} A={a}" for layout, a in columns) + " |"
     lines = [header, "|---:|" + "---:|" * len(columns)]
@@ -137,7 +132,7 @@ def tables(args) -> str:
                 print(floor[-1], flush=True)
     return (
         f"## torch threads = {torch.get_num_threads()}\n\n"
-        f"Load average {load_start} at the start, {load()} at the end.\n\n"
+        f"Load average {load_start} at the start, {load_average()} at the end.\n\n"
         "### Agent-steps per second (wall clock)\n\n"
         + "\n".join(lines)
         + "\n\n### Per configuration\n\n"

@@ -28,15 +28,21 @@ import time
 from pathlib import Path
 
 import torch
+from _common import load_average
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.envs import ExplorationType
 from torchrl.modules import EGreedyModule
-from torchrl.objectives import DQNLoss, HardUpdate
 
 from sdqn_torchrl.config import TrainConfig
-from sdqn_torchrl.training.dqn import agents_to_samples, build_qnet, make_qvalue_actor
+from sdqn_torchrl.training.dqn import (
+    agents_to_samples,
+    build_dqn_objective,
+    build_qnet,
+    build_replay_buffer,
+    dqn_update,
+    make_qvalue_actor,
+)
 from sdqn_torchrl.training.env_factory import make_env, observation_channels
 
 
@@ -65,9 +71,7 @@ def bench(num_agvs: int, batch_sizes: list[int], collect_batches: int, updates: 
         auto_register_policy_transforms=False,
     )
     collector.set_seed(0)
-    buffer = TensorDictPrioritizedReplayBuffer(
-        alpha=0.6, beta=0.4, storage=LazyTensorStorage(100_000), priority_key="td_error"
-    )
+    buffer = build_replay_buffer(cfg.algo, "cpu")
     it = iter(collector)
     for _ in range(max(20, 4096 // cfg.algo.frames_per_batch)):  # warm-up and a buffer to sample
         buffer.extend(agents_to_samples(next(it)))
@@ -86,27 +90,14 @@ def bench(num_agvs: int, batch_sizes: list[int], collect_batches: int, updates: 
         "updates": {},
     }
 
-    loss_module = DQNLoss(
-        make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False),
-        loss_function="smooth_l1",
-        delay_value=True,
-        double_dqn=True,
-        action_space="categorical",
+    loss_module, target, optimizer = build_dqn_objective(
+        cfg.algo, make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False)
     )
-    loss_module.make_value_estimator(gamma=0.95)
-    target = HardUpdate(loss_module, value_network_update_interval=300)
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=5e-4)
     for bs in batch_sizes:
 
         def update(bs: int = bs) -> None:
-            sample = buffer.sample(bs)
-            loss = loss_module(sample)["loss"]
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(loss_module.parameters(), 10.0)
-            optimizer.step()
-            target.step()
-            buffer.update_tensordict_priority(sample)
+            # exactly train_dqn's update step, at batch size bs
+            dqn_update(buffer.sample(bs), cfg.algo, net, loss_module, optimizer, target, buffer)
 
         for _ in range(3):
             update()
@@ -145,7 +136,7 @@ def main(argv: list[str] | None = None) -> None:
     ]
     for threads in args.threads:
         torch.set_num_threads(threads)
-        load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+        load = load_average()
         lines += [
             f"## torch threads = {threads} (load average at start: {load})",
             "",

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import torch
 import torchrl
+from _common import load_average
 from torchrl.envs import Compose, TransformedEnv
 
 from sdqn_torchrl.envs import RMFSEnv, RowMergeTransformedEnv
@@ -134,12 +135,6 @@ def measure(
     }
 
 
-def load() -> str:
-    if not hasattr(os, "getloadavg"):
-        return "n/a"
-    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, default=1024)
@@ -165,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
     sections = []
     for threads in args.threads:
         torch.set_num_threads(threads)
-        load_start = load()
+        load_start = load_average()
         print(f"\ntorch threads={threads}, load average {load_start}\n{header}", flush=True)
         rows = []
         for label, factory, env_cls in configurations(args.limit):
@@ -187,7 +182,7 @@ def main(argv: list[str] | None = None) -> None:
             print(line, flush=True)
             rows.append(line)
         sections.append(
-            f"## torch threads = {threads}\n\nLoad average {load_start} at the start, {load()} "
+            f"## torch threads = {threads}\n\nLoad average {load_start} at the start, {load_average()} "
             f"at the end.\n\n" + header + "\n" + "\n".join(rows) + "\n"
         )
 

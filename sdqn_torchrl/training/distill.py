@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -69,6 +70,36 @@ def holdout_split(
         n_heldout = min(max(n_heldout, 1), n - 1)
     heldout_idx, train_idx = perm[:n_heldout], perm[n_heldout:]
     return train_idx, (heldout_idx if n_heldout else train_idx), n_heldout
+
+
+def cross_entropy_epoch(
+    logits_fn: Callable[[torch.Tensor], torch.Tensor],
+    obs: torch.Tensor,
+    labels: torch.Tensor,
+    order: torch.Tensor,
+    batch_size: int,
+    optimizer: torch.optim.Optimizer,
+    device: torch.device,
+    scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
+) -> tuple[float, int]:
+    """One pass of hard-label cross-entropy over ``obs[order]`` in minibatches.
+
+    Returns the summed loss (x batch sizes) and the number of correct argmaxes.
+    """
+    loss_sum, correct = 0.0, 0
+    for batch in order.split(int(batch_size)):
+        x = obs[batch].to(device, torch.get_default_dtype())
+        y = labels[batch].to(device)
+        logits = logits_fn(x)
+        loss = nn.functional.cross_entropy(logits, y)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if scheduler is not None:
+            scheduler.step()
+        loss_sum += float(loss.detach()) * batch.numel()
+        correct += int((logits.detach().argmax(-1) == y).sum())
+    return loss_sum, correct
 
 
 def _batched(net: nn.Module, obs: torch.Tensor, batch_size: int, device) -> torch.Tensor:
@@ -214,19 +245,9 @@ def distill(
         start = time.perf_counter()
         student.train()
         order = train_idx[torch.randperm(train_idx.numel(), generator=generator)]
-        loss_sum, correct = 0.0, 0
-        for batch in order.split(int(batch_size)):
-            x = obs[batch].to(device, torch.get_default_dtype())
-            y = labels[batch].to(device)
-            logits = student(x)
-            loss = nn.functional.cross_entropy(logits, y)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            if scheduler is not None:
-                scheduler.step()
-            loss_sum += float(loss.detach()) * batch.numel()
-            correct += int((logits.detach().argmax(-1) == y).sum())
+        loss_sum, correct = cross_entropy_epoch(
+            student, obs, labels, order, batch_size, optimizer, device, scheduler
+        )
         heldout_loss, agreement = evaluate()
         history.append(
             {

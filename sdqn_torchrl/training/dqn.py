@@ -54,6 +54,9 @@ __all__ = [
     "ExpertLabeller",
     "behaviour_cloning_step",
     "margin_loss",
+    "build_dqn_objective",
+    "build_replay_buffer",
+    "dqn_update",
     "train_dqn",
 ]
 
@@ -257,6 +260,76 @@ def _plot_curve(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def build_dqn_objective(
+    algo: Any, value_actor: nn.Module
+) -> tuple[DQNLoss, Any, torch.optim.Optimizer]:
+    """``DQNLoss(double_dqn, delay_value)`` + target updater + Adam, as ``cfg.algo`` says.
+
+    ``value_actor`` is a ``QValueActor`` over flat per-AGV samples (``make_qvalue_actor(...,
+    multi_agent=False)``).
+    """
+    loss_module = DQNLoss(
+        value_actor,
+        loss_function=algo.loss_function,
+        delay_value=True,
+        double_dqn=True,
+        action_space="categorical",
+    )
+    loss_module.make_value_estimator(gamma=algo.gamma)
+    if algo.target_update == "hard":
+        target_updater = HardUpdate(
+            loss_module, value_network_update_interval=algo.hard_update_interval
+        )
+    elif algo.target_update == "soft":
+        target_updater = SoftUpdate(loss_module, tau=algo.tau)
+    else:
+        raise ValueError(f"algo.target_update must be 'hard' or 'soft', got {algo.target_update!r}")
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=algo.lr)
+    return loss_module, target_updater, optimizer
+
+
+def build_replay_buffer(algo: Any, device: str | torch.device) -> TensorDictReplayBuffer:
+    """The (prioritized) replay buffer of ``cfg.algo`` (``priority_key="td_error"``)."""
+    storage = LazyTensorStorage(algo.buffer_size, device=device)
+    if algo.prioritized:
+        return TensorDictPrioritizedReplayBuffer(
+            alpha=algo.alpha,
+            beta=algo.beta,
+            storage=storage,
+            batch_size=algo.batch_size,
+            priority_key="td_error",
+        )
+    return TensorDictReplayBuffer(storage=storage, batch_size=algo.batch_size)
+
+
+def dqn_update(
+    sample: TensorDictBase,
+    algo: Any,
+    net: nn.Module,
+    loss_module: DQNLoss,
+    optimizer: torch.optim.Optimizer,
+    target_updater: Any,
+    buffer: TensorDictReplayBuffer,
+) -> TensorDictBase:
+    """One DQN step on a replay sample: loss (+ DQfD margin when guided), clipped Adam step,
+    target update, priority update. Returns the loss tensordict."""
+    loss_td = loss_module(sample)
+    loss = loss_td["loss"]
+    if algo.guided and algo.margin_weight > 0:
+        q = net(sample.get("observation"))
+        loss = loss + algo.margin_weight * margin_loss(
+            q, sample.get("expert_action"), algo.margin, sample.get("expert_moves")
+        )
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(loss_module.parameters(), algo.max_grad_norm)
+    optimizer.step()
+    target_updater.step()
+    if algo.prioritized:
+        buffer.update_tensordict_priority(sample)
+    return loss_td
+
+
 def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | None = None) -> dict:
     """Train a (Double) DQN agent on the RMFS env described by ``cfg``; return the final metrics.
 
@@ -307,35 +380,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         modules.append(ExpertLabeller(layout, seed=cfg.seed, device=device))
     policy = TensorDictSequential(*modules)
 
-    loss_module = DQNLoss(
-        flat_actor,
-        loss_function=algo.loss_function,
-        delay_value=True,
-        double_dqn=True,
-        action_space="categorical",
-    )
-    loss_module.make_value_estimator(gamma=algo.gamma)
-    if algo.target_update == "hard":
-        target_updater = HardUpdate(
-            loss_module, value_network_update_interval=algo.hard_update_interval
-        )
-    elif algo.target_update == "soft":
-        target_updater = SoftUpdate(loss_module, tau=algo.tau)
-    else:
-        raise ValueError(f"algo.target_update must be 'hard' or 'soft', got {algo.target_update!r}")
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=algo.lr)
-
-    storage = LazyTensorStorage(algo.buffer_size, device=device)
-    if algo.prioritized:
-        buffer = TensorDictPrioritizedReplayBuffer(
-            alpha=algo.alpha,
-            beta=algo.beta,
-            storage=storage,
-            batch_size=algo.batch_size,
-            priority_key="td_error",
-        )
-    else:
-        buffer = TensorDictReplayBuffer(storage=storage, batch_size=algo.batch_size)
+    loss_module, target_updater, optimizer = build_dqn_objective(algo, flat_actor)
+    buffer = build_replay_buffer(algo, device)
 
     run_state: dict[str, Any] = {
         "frames": 0,
@@ -421,24 +467,15 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
                 buffer.extend(samples)
                 if len(buffer) >= algo.batch_size:
                     for _ in range(algo.updates_per_batch):
-                        sample = buffer.sample().to(device)
-                        loss_td = loss_module(sample)
-                        loss = loss_td["loss"]
-                        if algo.guided and algo.margin_weight > 0:
-                            q = net(sample.get("observation"))
-                            loss = loss + algo.margin_weight * margin_loss(
-                                q,
-                                sample.get("expert_action"),
-                                algo.margin,
-                                sample.get("expert_moves"),
-                            )
-                        optimizer.zero_grad(set_to_none=True)
-                        loss.backward()
-                        nn.utils.clip_grad_norm_(loss_module.parameters(), algo.max_grad_norm)
-                        optimizer.step()
-                        target_updater.step()
-                        if algo.prioritized:
-                            buffer.update_tensordict_priority(sample)
+                        loss_td = dqn_update(
+                            buffer.sample().to(device),
+                            algo,
+                            net,
+                            loss_module,
+                            optimizer,
+                            target_updater,
+                            buffer,
+                        )
                         run_state["updates"] += 1
                 collector.update_policy_weights_()
                 run_state["wall_clock"] = time.perf_counter() - started

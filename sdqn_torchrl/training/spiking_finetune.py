@@ -26,7 +26,12 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from sdqn_torchrl.modules.snn import SpikingQNet
-from sdqn_torchrl.training.distill import holdout_split
+from sdqn_torchrl.training.distill import (
+    _batched,
+    _module_device,
+    cross_entropy_epoch,
+    holdout_split,
+)
 
 __all__ = ["spiking_finetune"]
 
@@ -119,11 +124,7 @@ def spiking_finetune(
         raise ValueError(f"{labels.numel()} labels for {n} states; pass one label per state")
     if n < 2:
         raise ValueError(f"spiking_finetune needs at least 2 states, got {n}")
-    device = (
-        torch.device(device)
-        if device is not None
-        else next((p.device for p in student.parameters()), torch.device("cpu"))
-    )
+    device = torch.device(device) if device is not None else _module_device(student)
     student = student.to(device)
     # AvgPool stays AvgPool here (sum_pool=False): the same function as the deployed SumPool form
     # (see SpikingQNet.from_ann), and the weights then map back to the ANN by undoing k only.
@@ -143,16 +144,13 @@ def spiking_finetune(
     eval_obs, eval_labels = obs[eval_idx], labels[eval_idx]
 
     def agreement() -> float:
+        # the fast engine computes the same function, several times quicker, without gradients
         snn.eval()
         snn.engine = "fast"
-        with torch.no_grad():
-            out = torch.cat(
-                [
-                    snn(chunk.to(device, torch.get_default_dtype())).cpu()
-                    for chunk in eval_obs.split(1024)
-                ]
-            )
-        snn.engine = "sinabs"
+        try:
+            out = _batched(snn, eval_obs, 1024, device)
+        finally:
+            snn.engine = "sinabs"
         return float((out.argmax(-1) == eval_labels).float().mean())
 
     optimizer = torch.optim.Adam(snn.parameters(), lr=lr)
@@ -164,17 +162,11 @@ def spiking_finetune(
         start = time.perf_counter()
         snn.train()
         order = train_idx[torch.randperm(train_idx.numel(), generator=generator)]
-        loss_sum = 0.0
-        for batch in order.split(int(batch_size)):
-            x = obs[batch].to(device, torch.get_default_dtype())
-            # Logits = output spike counts (values x T): integer-spaced, so the loss keeps
-            # pushing until the teacher's action leads by whole spikes, not by a tie.
-            logits = snn(x) * snn.timesteps
-            loss = nn.functional.cross_entropy(logits, labels[batch].to(device))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            loss_sum += float(loss.detach()) * batch.numel()
+        # Logits = output spike counts (values x T): integer-spaced, so the loss keeps pushing
+        # until the teacher's action leads by whole spikes, not by a tie.
+        loss_sum, _ = cross_entropy_epoch(
+            lambda x: snn(x) * snn.timesteps, obs, labels, order, batch_size, optimizer, device
+        )
         agree = agreement()
         history.append(
             {

@@ -12,7 +12,7 @@ from torchrl.envs.transforms import Transform
 
 from sdqn_torchrl.transforms._utils import batch_view, reset_mask
 
-__all__ = ["EpisodeCounter", "count_spec", "with_state_entry"]
+__all__ = ["EpisodeCounter", "count_spec", "reset_count", "with_state_entry"]
 
 
 def count_spec(batch_shape: torch.Size, device) -> Bounded:
@@ -36,6 +36,19 @@ def with_state_entry(input_spec: Composite, key: NestedKey, spec) -> Composite:
     return input_spec
 
 
+def reset_count(
+    tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase, count_key: NestedKey
+) -> None:
+    """Write ``count_key`` into ``tensordict_reset``: 0 for the environments being reset, the
+    running count (``tensordict``'s) for the others (partial resets)."""
+    batch_size = tensordict_reset.batch_size
+    reset = reset_mask(tensordict, batch_size, tensordict_reset.device)
+    count = None if tensordict is None else tensordict.get(count_key, None)
+    if count is None:
+        count = torch.zeros((*batch_size, 1), dtype=torch.int64, device=reset.device)
+    tensordict_reset.set(count_key, torch.where(reset, 0, count))
+
+
 class EpisodeCounter(Transform):
     """A per-environment int64 counter ``[*B, 1]`` that ends episodes once it passes a limit.
 
@@ -49,6 +62,9 @@ class EpisodeCounter(Transform):
     invertible = False
     done_leaves: tuple[str, ...] = ("done",)
     required_leaf: str | None = None
+    #: constructor argument naming ``in_key``, and what the entry is (for error messages)
+    input_arg: str = "in_key"
+    input_what: str = "per-step"
 
     def __init__(
         self, in_key: NestedKey, count_key: NestedKey, done_keys: Sequence[NestedKey] | None
@@ -89,6 +105,16 @@ class EpisodeCounter(Transform):
         self._done_keys = self._done_keys_arg  # discovered keys belong to the previous parent
         super().set_container(container)
 
+    def step_input(self, next_tensordict: TensorDictBase) -> torch.Tensor:
+        """The env's per-step entry the counter reads (``in_keys[0]``), with a clear error."""
+        value = next_tensordict.get(self.in_keys[0], None)
+        if value is None:
+            raise KeyError(
+                f"{type(self).__name__}: the env step did not write {self.in_keys[0]!r}; set "
+                f"{self.input_arg}= to the env's {self.input_what} entry."
+            )
+        return value
+
     def previous_count(self, tensordict: TensorDictBase) -> torch.Tensor:
         count = tensordict.get(self.count_key, None)
         if count is None:
@@ -107,13 +133,7 @@ class EpisodeCounter(Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        batch_size = tensordict_reset.batch_size
-        reset = reset_mask(tensordict, batch_size, tensordict_reset.device)
-        count = tensordict.get(self.count_key, None)
-        if count is None:
-            count = torch.zeros((*batch_size, 1), dtype=torch.int64, device=reset.device)
-        # only the environments being reset start again from zero
-        tensordict_reset.set(self.count_key, torch.where(reset, 0, count))
+        reset_count(tensordict, tensordict_reset, self.count_key)
         return tensordict_reset
 
     def _reset_on_native_autoreset(

@@ -64,6 +64,7 @@ class CollisionAllowance(EpisodeCounter):
     """
 
     done_leaves = ("done", "terminated")
+    input_arg, input_what = "collision_key", "boolean per-step collision"
 
     def __init__(
         self,
@@ -86,12 +87,7 @@ class CollisionAllowance(EpisodeCounter):
         self.penalty = None if penalty is None else float(penalty)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        collision = next_tensordict.get(self.collision_key, None)
-        if collision is None:
-            raise KeyError(
-                f"CollisionAllowance: the env step did not write {self.collision_key!r}; set "
-                "collision_key= to the env's boolean per-step collision entry."
-            )
+        collision = self.step_input(next_tensordict)
         batch_size = next_tensordict.batch_size
         count = self.previous_count(tensordict)
         collided_steps = collision.reshape(*batch_size, -1).sum(-1, keepdim=True)

@@ -12,8 +12,7 @@ from torchrl.envs.transforms import Transform
 
 from sdqn_torchrl import _moves
 from sdqn_torchrl._moves import STAY, resolve_conflicts
-from sdqn_torchrl.transforms._counter import count_spec, with_state_entry
-from sdqn_torchrl.transforms._utils import reset_mask
+from sdqn_torchrl.transforms._counter import count_spec, reset_count, with_state_entry
 
 __all__ = ["SafetyFilter"]
 
@@ -209,13 +208,7 @@ class SafetyFilter(Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        batch_size = tensordict_reset.batch_size
-        device = tensordict_reset.device
-        reset = reset_mask(tensordict, batch_size, device)
-        count = tensordict.get(self.count_key, None)
-        if count is None:
-            count = torch.zeros((*batch_size, 1), dtype=torch.int64, device=reset.device)
-        tensordict_reset.set(self.count_key, torch.where(reset, 0, count))
+        reset_count(tensordict, tensordict_reset, self.count_key)
         position = tensordict_reset.get(self.position_key)
         tensordict_reset.set(
             self.override_key,

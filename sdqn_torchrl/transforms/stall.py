@@ -50,6 +50,7 @@ class StallLimit(EpisodeCounter):
 
     done_leaves = ("done", "truncated")
     required_leaf = "truncated"
+    input_arg, input_what = "goal_key", "boolean 'target reached this step'"
 
     def __init__(
         self,
@@ -68,12 +69,7 @@ class StallLimit(EpisodeCounter):
         self.goal_key = unravel_key(goal_key)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        goal = next_tensordict.get(self.goal_key, None)
-        if goal is None:
-            raise KeyError(
-                f"StallLimit: the env step did not write {self.goal_key!r}; set goal_key= to the "
-                "env's boolean 'target reached this step' entry."
-            )
+        goal = self.step_input(next_tensordict)
         count = self.previous_count(tensordict)
         progress = goal.reshape(*next_tensordict.batch_size, -1).any(-1, keepdim=True)
         count = torch.where(progress, 0, count + 1)
