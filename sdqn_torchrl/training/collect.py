@@ -17,7 +17,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sdqn_torchrl.training.env_factory import make_env
 
-__all__ = ["collect_trajectories", "load_trajectories"]
+__all__ = ["collect_trajectories", "dataset_settings", "load_trajectories"]
 
 
 @torch.no_grad()
@@ -78,29 +78,74 @@ def collect_trajectories(
     if out_dir is not None:
         out_dir = Path(out_dir)
         data.memmap_(out_dir / "states")
-        (out_dir / "dataset.json").write_text(
-            json.dumps(
-                {
-                    "num_states": len(data),
-                    "seed": seed,
-                    "epsilon": epsilon,
-                    "layout": cfg.env.layout,
-                    "num_agvs": cfg.env.num_agvs,
-                    "channels": list(cfg.encoder.channels),
-                    "pod_map": bool(cfg.encoder.pod_map),
-                },
-                indent=2,
-            )
-        )
+        settings = dataset_settings(cfg, num_states=len(data), seed=seed, epsilon=epsilon)
+        (out_dir / "dataset.json").write_text(json.dumps(settings, indent=2))
     return data
 
 
-def load_trajectories(path: str | Path) -> TensorDict:
-    """Read a dataset written by :func:`collect_trajectories` (its folder)."""
+def dataset_settings(
+    cfg: Any, num_states: int | None = None, seed: int | None = None, epsilon: float | None = None
+) -> dict[str, Any]:
+    """The settings ``dataset.json`` records for a collection made under ``cfg``.
+
+    ``num_states`` / ``seed`` / ``epsilon`` default to ``cfg.collect``'s.
+    """
+    return {
+        "num_states": int(cfg.collect.num_states if num_states is None else num_states),
+        "seed": int(cfg.collect.seed if seed is None else seed),
+        "epsilon": float(cfg.collect.epsilon if epsilon is None else epsilon),
+        "layout": cfg.env.layout,
+        "num_agvs": int(cfg.env.num_agvs),
+        "channels": list(cfg.encoder.channels),
+        "pod_map": bool(cfg.encoder.pod_map),
+    }
+
+
+def load_trajectories(path: str | Path, expect: dict[str, Any] | None = None) -> TensorDict:
+    """Read a dataset written by :func:`collect_trajectories` (its folder).
+
+    Args:
+        path: the dataset folder (``out_dir`` of the collection).
+        expect: settings the dataset must have been collected with (e.g.
+            :func:`dataset_settings` of the current config). A dataset collected differently
+            raises instead of being silently reused: its held-out split, labels and
+            observation channels would not be the ones the config describes.
+    """
     path = Path(path)
     folder = path / "states" if (path / "states").exists() else path
     if not folder.exists():
         raise FileNotFoundError(
             f"no trajectory dataset at {str(path)!r}: run the collect stage (sdqn-pipeline) first"
         )
+    if expect is not None:
+        meta_file = folder.parent / "dataset.json"
+        recorded = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+        wrong = {
+            key: (recorded.get(key), want)
+            for key, want in expect.items()
+            if key in recorded and _normalise(recorded[key]) != _normalise(want)
+        }
+        if wrong:
+            detail = ", ".join(
+                f"{key}: dataset {got!r} vs config {want!r}" for key, (got, want) in wrong.items()
+            )
+            fix = " ".join(
+                f"collect.{key}={got}" for key, (got, _) in wrong.items() if key in _COLLECT_KEYS
+            )
+            raise ValueError(
+                f"the trajectory dataset at {str(folder.parent)!r} was collected with other "
+                f"settings ({detail}). Pass the dataset's settings ({fix or 'its env/encoder'}) "
+                "to reuse it, or delete the folder to collect a new one."
+            )
     return TensorDict.load_memmap(folder)
+
+
+_COLLECT_KEYS = ("num_states", "seed", "epsilon")
+
+
+def _normalise(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return [str(v) for v in value]
+    if isinstance(value, float):
+        return round(value, 12)
+    return value

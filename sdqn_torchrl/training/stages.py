@@ -28,7 +28,11 @@ from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.modules.snn import SpikingQNet, conversion_rate, to_spiking_policy
 from sdqn_torchrl.training.checkpointing import CheckpointMismatchError
-from sdqn_torchrl.training.collect import collect_trajectories, load_trajectories
+from sdqn_torchrl.training.collect import (
+    collect_trajectories,
+    dataset_settings,
+    load_trajectories,
+)
 from sdqn_torchrl.training.dqn import build_qnet, make_qvalue_actor, seed_everything
 from sdqn_torchrl.training.env_factory import make_eval_env, observation_channels
 
@@ -106,7 +110,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     from sdqn_torchrl.training.distill import distill
 
     teacher = load_qnet(cfg, run_dir / "policy.pt")
-    data = load_trajectories(run_dir / "trajectories")
+    data = load_trajectories(run_dir / "trajectories", expect=dataset_settings(cfg))
     train, heldout = _split(data, cfg.collect.heldout_fraction, cfg.seed)
     student = None
     if cfg.distill.init_from == "student":
@@ -192,7 +196,7 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
     """
     teacher = load_qnet(cfg, run_dir / "policy.pt")
     student = load_qnet_student(cfg, run_dir)
-    data = load_trajectories(run_dir / "trajectories")
+    data = load_trajectories(run_dir / "trajectories", expect=dataset_settings(cfg))
     _, heldout = _split(data, cfg.collect.heldout_fraction, cfg.seed)
     states = heldout["observation"][: cfg.convert.sweep_states].float()
     rows = []
@@ -308,7 +312,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     out.mkdir(exist_ok=True)
     teacher = load_qnet(cfg, run_dir / "policy.pt")
     snn = load_snn(cfg, run_dir)
-    data = load_trajectories(run_dir / "trajectories")
+    data = load_trajectories(run_dir / "trajectories", expect=dataset_settings(cfg))
     _, heldout = _split(data, cfg.collect.heldout_fraction, cfg.seed)
     states = heldout["observation"][: cfg.convert.sweep_states].float()
     input_shape = tuple(states.shape[1:])

@@ -136,3 +136,15 @@ def test_snn_aware_finetuning_stage_alone(pipeline_run):
     assert "| SNN-aware fine-tuning | teacher/SNN final agreement" in stages.summary_table(run_dir)
     with pytest.raises(ValueError, match="distill.epochs=0 skips distillation"):
         stages.stage_distill(_cfg([*TINY, "distill.epochs=0"]), run_dir)
+
+
+def test_a_dataset_collected_differently_is_not_reused(pipeline_run):
+    _, run_dir, _ = pipeline_run
+    for override, named in (
+        ("collect.num_states=300", "num_states: dataset 200 vs config 300"),
+        ("collect.seed=1", "collect.seed=777"),
+        ("collect.epsilon=0.1", "epsilon: dataset 0.05 vs config 0.1"),
+    ):
+        with pytest.raises(ValueError, match="collected with other settings") as err:
+            stages.stage_convert(_cfg([*TINY, override]), run_dir)
+        assert named in str(err.value) and "delete the folder" in str(err.value)
