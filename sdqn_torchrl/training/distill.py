@@ -11,6 +11,7 @@ wants. The price: the student keeps the teacher's ranking of the best action onl
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -22,6 +23,8 @@ from torch import nn
 from tqdm.auto import tqdm
 
 __all__ = ["bias_free_copy", "distill"]
+
+logger = logging.getLogger(__name__)
 
 _WEIGHT_LAYERS = (nn.Conv2d, nn.Linear)
 
@@ -262,6 +265,18 @@ def distill(
         if keep_best and agreement > best[0]:
             best = (agreement, epoch, copy.deepcopy(student.state_dict()))
         bar.set_postfix(loss=f"{history[-1]['train_loss']:.4f}", agree=f"{agreement:.4f}")
+        # one line per epoch in the run's log (Hydra's job log): long runs show progress
+        # even with progress=false
+        logger.info(
+            "distill epoch %d/%d: train loss %.5f, train agreement %.5f, held-out agreement "
+            "%.5f (%.0f s)",
+            epoch,
+            epochs,
+            history[-1]["train_loss"],
+            history[-1]["train_agreement"],
+            agreement,
+            history[-1]["seconds"],
+        )
 
     if keep_best:
         student.load_state_dict(best[2])

@@ -18,6 +18,7 @@ Reports keep both numbers apart (CR after distillation alone, CR after this stag
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import time
 
@@ -34,6 +35,8 @@ from sdqn_torchrl.training.distill import (
 )
 
 __all__ = ["spiking_finetune"]
+
+logger = logging.getLogger(__name__)
 
 _WEIGHT_LAYERS = (nn.Conv2d, nn.Linear)
 
@@ -179,6 +182,14 @@ def spiking_finetune(
         if agree > best[0]:
             best = (agree, epoch, copy.deepcopy(snn.state_dict()))
         bar.set_postfix(loss=f"{history[-1]['train_loss']:.4f}", agree=f"{agree:.4f}")
+        logger.info(
+            "snn-finetune epoch %d/%d: train loss %.5f, held-out SNN agreement %.5f (%.0f s)",
+            epoch,
+            epochs,
+            history[-1]["train_loss"],
+            agree,
+            history[-1]["seconds"],
+        )
 
     snn.load_state_dict(best[2])
     _write_back(snn, student, float(first_layer_scale))

@@ -168,3 +168,13 @@ def test_cosine_schedule_and_bad_schedule():
     assert cosine["history"][1]["train_loss"] != constant["history"][1]["train_loss"]
     with pytest.raises(ValueError, match="lr_schedule must be"):
         distill(teacher, states, lr_schedule="step", **kwargs)
+
+
+def test_each_epoch_is_logged(caplog):
+    # with progress=false (long background runs) the run's log still shows every epoch
+    states = sparse_states(32)
+    with caplog.at_level("INFO", logger="sdqn_torchrl.training.distill"):
+        distill(biased_teacher(states), states, epochs=2, batch_size=16, progress=False)
+    lines = [r.getMessage() for r in caplog.records if r.name == "sdqn_torchrl.training.distill"]
+    assert [line.split(":")[0] for line in lines] == ["distill epoch 1/2", "distill epoch 2/2"]
+    assert "held-out agreement" in lines[0]

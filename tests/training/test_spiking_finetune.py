@@ -93,3 +93,12 @@ def test_bad_inputs_fail_clearly(problem):
         spiking_finetune(copy.deepcopy(student), states, labels[:10], progress=False)
     with pytest.raises(ValueError, match="epochs"):
         spiking_finetune(copy.deepcopy(student), states, labels, epochs=-1, progress=False)
+
+
+def test_each_epoch_is_logged(problem, caplog):
+    states, labels, student = problem
+    name = "sdqn_torchrl.training.spiking_finetune"
+    with caplog.at_level("INFO", logger=name):
+        spiking_finetune(copy.deepcopy(student), states[:32], labels[:32], epochs=1, progress=False)
+    lines = [r.getMessage() for r in caplog.records if r.name == name]
+    assert len(lines) == 1 and lines[0].startswith("snn-finetune epoch 1/1")
