@@ -131,8 +131,9 @@ def main() -> None:
         f"({args.small_batch_calls} calls per round at batch 1, 1 call at batch 1024); "
         "per-decision latency = call time / batch.",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs ({_cpu_model()}), shared with other "
-        f"jobs: load average {load_start[0]:.2f} at the start, {load_end[0]:.2f} at the end. "
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs ({_cpu_model()}); "
+        f"load average {load_start[0]:.2f} at the start, {load_end[0]:.2f} at the end "
+        "(the benchmark's own threads count). "
         f"torch {torch.__version__}; {datetime.datetime.now().isoformat(timespec='minutes')}.",
         "",
         "| threads | batch | network | ms / decision (median) | best round | SNN / this (median) |",
