@@ -570,8 +570,9 @@ def record_evaluation(
 
 def _write_eval(run_dir: Path, rows: list[dict]) -> None:
     with (run_dir / "eval.csv").open("w", newline="") as f:
-        # Union of the rows' keys: a run resumed by a newer version may log more columns.
-        fields = list(dict.fromkeys(k for row in rows for k in row))
+        # Union of the rows' keys (a run resumed by a newer version may log more columns), in
+        # the newest row's order: rows restored from a checkpoint may come back key-sorted.
+        fields = list(dict.fromkeys(k for row in reversed(rows) for k in row))
         writer = csv.DictWriter(f, fieldnames=fields, restval="")
         writer.writeheader()
         writer.writerows(rows)

@@ -156,3 +156,20 @@ def test_guided_training_labels_states_with_the_planner(tmp_path, tiny):
     rows = (tmp_path / "eval.csv").read_text()
     assert "bc_accuracy" in rows
     assert json.loads((tmp_path / "config.json").read_text())["algo"]["guided"] is True
+
+
+def test_eval_log_keeps_every_column_in_the_newest_rows_order(tmp_path):
+    import csv
+
+    from sdqn_torchrl.training.dqn import _write_eval
+
+    # a resumed run: the restored row came back key-sorted and lacks a newer column
+    restored = {"completion_degree": 0.5, "frames": 100, "updates": 2}
+    newest = {"frames": 200, "updates": 4, "completion_degree": 0.75, "legs_completed": 9.0}
+    _write_eval(tmp_path, [restored, newest])
+    with (tmp_path / "eval.csv").open() as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    assert reader.fieldnames == ["frames", "updates", "completion_degree", "legs_completed"]
+    assert rows[0]["frames"] == "100" and rows[0]["legs_completed"] == ""
+    assert rows[1]["completion_degree"] == "0.75"
