@@ -1,49 +1,55 @@
 """Where the SNN disagrees with the teacher: how many errors the student ANN shares, and how close
 the teacher's own call was (its top-2 Q gap) on those states.
 
-Uses the held-out split of a run directory's ``trajectories/`` exactly as ``sdqn-convert`` does
-(``_split(data, heldout_fraction, seed)``, the first ``--states`` states).
+Loads the networks and the held-out split of a run directory exactly as ``sdqn-convert`` does
+(``load_qnet``, ``load_dataset_split`` under the experiment's config and overrides), the first
+``--states`` held-out states.
 
-Run: ``python benchmarks/analyze_cr_errors.py --run <run dir> [--out results/.../cr_errors.md]``
-(the run directory holds ``policy.pt`` (teacher), ``student.pt`` and ``trajectories/``).
+Run: ``python benchmarks/analyze_cr_errors.py --run <run dir> [--out results/.../cr_errors.md]
+[--experiment guided_1agv] [--override collect.num_states=100000 ...]`` (the run directory
+holds ``policy.pt`` (teacher), ``student.pt`` and ``trajectories/``; without overrides the
+collection settings are read from its ``dataset.json``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import torch
+from hydra import compose, initialize_config_dir
 
-from sdqn_torchrl.modules import PaperQNet
+from sdqn_torchrl.apps._hydra import CONFIG_PATH
 from sdqn_torchrl.modules.snn import SpikingQNet
-from sdqn_torchrl.training.collect import load_trajectories
-from sdqn_torchrl.training.stages import _split
+from sdqn_torchrl.training.stages import load_dataset_split, load_qnet
 
 
-def _load(path: Path) -> PaperQNet:
-    payload = torch.load(path, weights_only=True)
-    a = payload["architecture"]
-    net = PaperQNet(a["in_channels"], a["num_actions"], a["grid_shape"], bias=a["bias"])
-    net.load_state_dict(payload["state_dict"])
-    return net.eval()
+def _config(run: Path, experiment: str, overrides: list[str]):
+    """The experiment's config; the collection settings default to the run's dataset.json."""
+    meta = json.loads((run / "trajectories" / "dataset.json").read_text())
+    defaults = [f"collect.{key}={meta[key]}" for key in ("num_states", "seed", "epsilon")]
+    with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
+        return compose("config", [f"experiment={experiment}", *defaults, *overrides])
 
 
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=Path, required=True)
     parser.add_argument("--states", type=int, default=4000)
-    parser.add_argument("--heldout-fraction", type=float, default=0.2)  # cfg.collect
-    parser.add_argument("--seed", type=int, default=0)  # cfg.seed
+    parser.add_argument("--experiment", default="guided_1agv", help="the run's experiment preset")
+    parser.add_argument("--override", nargs="*", default=[], help="Hydra overrides of the run")
     parser.add_argument("--k", type=float, default=7.0)
     parser.add_argument("--timesteps", type=int, default=4)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
 
-    teacher, student = _load(args.run / "policy.pt"), _load(args.run / "student.pt")
-    _, heldout = _split(
-        load_trajectories(args.run / "trajectories"), args.heldout_fraction, args.seed
+    cfg = _config(args.run, args.experiment, args.override)
+    teacher, student = (
+        load_qnet(cfg, args.run / "policy.pt"),
+        load_qnet(cfg, args.run / "student.pt"),
     )
+    _, heldout = load_dataset_split(cfg, args.run)
     x = heldout["observation"][: args.states].float()
     snn = SpikingQNet.from_ann(student, timesteps=args.timesteps, first_layer_scale=args.k)
     with torch.no_grad():

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from torch import nn
 
 from sdqn_torchrl.evaluation import evaluate_policy
@@ -38,6 +39,7 @@ from sdqn_torchrl.training.env_factory import make_eval_env, observation_channel
 
 __all__ = [
     "load_qnet",
+    "load_dataset_split",
     "stage_collect",
     "stage_distill",
     "stage_convert",
@@ -90,6 +92,13 @@ def _split(data, fraction: float, seed: int):
     return data[perm[:cut]], data[perm[cut:]]
 
 
+def load_dataset_split(cfg: Any, run_dir: Path) -> tuple[TensorDictBase, TensorDictBase]:
+    """``(train, heldout)`` of ``run_dir/trajectories``: the split every stage uses
+    (``cfg.collect.heldout_fraction``, ``cfg.seed``); the dataset must match ``cfg``."""
+    data = load_trajectories(Path(run_dir) / "trajectories", expect=dataset_settings(cfg))
+    return _split(data, cfg.collect.heldout_fraction, cfg.seed)
+
+
 def stage_collect(cfg: Any, run_dir: Path) -> dict:
     """Roll out the trained ANN and store its visited states (``run_dir/trajectories``)."""
     teacher = load_qnet(cfg, run_dir / "policy.pt")
@@ -110,8 +119,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     from sdqn_torchrl.training.distill import distill
 
     teacher = load_qnet(cfg, run_dir / "policy.pt")
-    data = load_trajectories(run_dir / "trajectories", expect=dataset_settings(cfg))
-    train, heldout = _split(data, cfg.collect.heldout_fraction, cfg.seed)
+    train, heldout = load_dataset_split(cfg, run_dir)
     student = None
     if cfg.distill.init_from == "student":
         student = load_qnet(cfg, run_dir / "student.pt").train()
@@ -196,8 +204,7 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
     """
     teacher = load_qnet(cfg, run_dir / "policy.pt")
     student = load_qnet_student(cfg, run_dir)
-    data = load_trajectories(run_dir / "trajectories", expect=dataset_settings(cfg))
-    _, heldout = _split(data, cfg.collect.heldout_fraction, cfg.seed)
+    _, heldout = load_dataset_split(cfg, run_dir)
     states = heldout["observation"][: cfg.convert.sweep_states].float()
     rows = []
     nets = {"raw": teacher, "distilled": student} if student is not None else {"raw": teacher}
@@ -312,8 +319,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     out.mkdir(exist_ok=True)
     teacher = load_qnet(cfg, run_dir / "policy.pt")
     snn = load_snn(cfg, run_dir)
-    data = load_trajectories(run_dir / "trajectories", expect=dataset_settings(cfg))
-    _, heldout = _split(data, cfg.collect.heldout_fraction, cfg.seed)
+    _, heldout = load_dataset_split(cfg, run_dir)
     states = heldout["observation"][: cfg.convert.sweep_states].float()
     input_shape = tuple(states.shape[1:])
     report = export.speck_report(snn, input_shape=input_shape)
