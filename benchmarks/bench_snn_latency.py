@@ -1,12 +1,21 @@
-"""Per-decision latency of the paper's Q-network as an ANN and as its spiking version (T steps).
+"""Per-decision latency of a trained student Q-network as an ANN and as its spiking version.
 
 Both run on this CPU with the same settings: ``torch.inference_mode``, channels-last tensors, the
-same number of threads. The SNN is :class:`~sdqn_torchrl.modules.snn.SpikingQNet` (fast engine:
-first layer computed once, in-place IF updates, cache-sized chunks); the sinabs engine (plain
-``sinabs.from_model`` network over ``B*T`` frames) is timed for reference. The ANN is timed both as
-one batch and in the SNN's chunk size, and the ratio is reported against each (the bar uses the
-faster ANN). Rounds interleave all configurations so that load from other users of the machine
-hits them alike; the table gives the median and the best round.
+same number of threads. The network is a **trained** bias-free student (``--student``, default the
+1-AGV student ``results/snn_1agv_v8/student.pt``) and the inputs are **visited states** from a
+trajectory dataset (``--states``, default the committed fixture
+``benchmarks/fixtures/snn_1agv_states.pt``: 512 held-out states of the guided 1-AGV teacher,
+written by ``benchmarks/make_state_fixture.py``); batches larger than the fixture repeat it.
+Spike activity matters for an SNN's cost on a chip, so the table reports spikes and synaptic
+operations per decision on those states next to the latency (sinabs hooks,
+:func:`sdqn_torchrl.export.energy_report`).
+
+The SNN is :class:`~sdqn_torchrl.modules.snn.SpikingQNet` (fast engine: first layer computed
+once, in-place IF updates, cache-sized chunks); the sinabs engine (plain ``sinabs.from_model``
+network over ``B*T`` frames) is timed for reference. The ANN is timed both as one batch and in
+the SNN's chunk size, and the ratio is reported against each (the bar uses the faster ANN).
+Rounds interleave all configurations so that load from other users of the machine hits them
+alike; the table gives the median and the best round.
 
 Run: ``python benchmarks/bench_snn_latency.py`` (``--help``; ``--quick`` for a smoke run).
 The issue's bar: SNN (T=4) / ANN latency <= 4.5 on the same device (the paper: 18.6 on a GPU).
@@ -20,6 +29,7 @@ import datetime
 import os
 import platform
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -30,18 +40,26 @@ from sdqn_torchrl.modules.qnet import PaperQNet
 from sdqn_torchrl.modules.snn import SpikingQNet
 
 BAR = 4.5
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from make_state_fixture import load_state_fixture  # noqa: E402
 
 
-def observations(n: int, grid: int = 16, seed: int = 0) -> torch.Tensor:
-    """Planes like the env's: three one-hot cells, a loaded plane, a pod map (100 of 256 cells)."""
-    generator = torch.Generator().manual_seed(seed)
-    x = torch.zeros(n, 5, grid, grid)
-    rows = torch.arange(n)
-    for plane in range(3):
-        cell = torch.randint(0, grid * grid, (n,), generator=generator)
-        x[rows, plane, cell // grid, cell % grid] = 1.0
-    x[:, 3] = (torch.rand(n, 1, 1, generator=generator) < 0.5).float()
-    x[:, 4] = (torch.rand(n, grid, grid, generator=generator) < 100 / 256).float()
+def load_student(path: Path) -> PaperQNet:
+    """A trained ``PaperQNet`` from a ``student.pt`` (or ``policy.pt``) written by the pipeline."""
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    arch = payload["architecture"]
+    if arch.get("class") != "PaperQNet":
+        raise SystemExit(f"{path}: expected a PaperQNet file, got {arch.get('class')!r}")
+    net = PaperQNet(arch["in_channels"], arch["num_actions"], arch["grid_shape"], bias=arch["bias"])
+    net.load_state_dict(payload["state_dict"])
+    return net.eval()
+
+
+def observations(states: torch.Tensor, n: int) -> torch.Tensor:
+    """``n`` decisions from the dataset states (repeated when ``n`` exceeds them)."""
+    reps = -(-n // len(states))
+    x = states.repeat(reps, 1, 1, 1)[:n].float()
     return x.contiguous(memory_format=torch.channels_last)
 
 
@@ -69,13 +87,34 @@ def main() -> None:
     parser.add_argument("--no-sinabs", action="store_true", help="skip the sinabs-engine rows")
     parser.add_argument("--quick", action="store_true", help="smoke run (2 rounds, few calls)")
     parser.add_argument("--out", type=Path, default=Path("results/snn_latency.md"))
+    parser.add_argument(
+        "--student",
+        type=Path,
+        default=Path("results/snn_1agv_v8/student.pt"),
+        help="trained bias-free student (student.pt)",
+    )
+    parser.add_argument(
+        "--states",
+        type=Path,
+        default=HERE / "fixtures" / "snn_1agv_states.pt",
+        help="state fixture written by benchmarks/make_state_fixture.py",
+    )
     args = parser.parse_args()
     if args.quick:
         args.rounds, args.small_batch_calls = 2, 10
 
     torch.manual_seed(0)
     load_start = os.getloadavg()
-    ann = PaperQNet(5, 5, bias=False).eval().to(memory_format=torch.channels_last)
+    ann = load_student(args.student)
+    if ann.architecture()["bias"]:
+        raise SystemExit(f"{args.student} has biases: pass a distilled (bias-free) student")
+    states, fixture_meta = load_state_fixture(args.states)
+    if states.shape[1] != ann.architecture()["in_channels"]:
+        raise SystemExit(
+            f"{args.states} has {states.shape[1]} planes, {args.student} expects "
+            f"{ann.architecture()['in_channels']}: use states of the student's own task"
+        )
+    ann = ann.to(memory_format=torch.channels_last)
     snn = SpikingQNet.from_ann(
         ann,
         timesteps=args.timesteps,
@@ -84,6 +123,11 @@ def main() -> None:
         chunk_size=args.chunk_size,
     )
     snn = snn.eval().to(memory_format=torch.channels_last)
+    from sdqn_torchrl.export import energy_report
+    from sdqn_torchrl.modules.snn import conversion_stats
+
+    activity = energy_report(ann, snn, states.float(), latency_batch_sizes=())
+    agreement = conversion_stats(ann, snn, states.float())
 
     def run_sinabs(x: torch.Tensor) -> torch.Tensor:
         snn.engine = "sinabs"
@@ -106,7 +150,7 @@ def main() -> None:
         for threads in args.threads:
             torch.set_num_threads(threads)
             for batch in args.batch_sizes:
-                x = observations(batch)
+                x = observations(states, batch)
                 calls = args.small_batch_calls if batch <= 16 else 1
                 if not args.no_sinabs and batch not in checks:
                     checks[batch] = torch.equal(snn(x).argmax(-1), run_sinabs(x).argmax(-1))
@@ -124,12 +168,20 @@ def main() -> None:
     lines = [
         "# SNN vs ANN latency per decision (`benchmarks/bench_snn_latency.py`)",
         "",
-        f"The paper's network (Table I, 5 planes, 16x16, 5 actions), bias-free, k = {args.k:g}, "
-        f"T = {args.timesteps}, {args.spike_mode}-spike, spike-count readout. "
+        f"Trained student `{args.student}` (the paper's Table I network, "
+        f"{ann.architecture()['in_channels']} planes, {ann.architecture()['num_actions']} actions, "
+        f"bias-free), k = {args.k:g}, T = {args.timesteps}, {args.spike_mode}-spike, spike-count "
+        f"readout; inputs: {len(states)} states of `{args.states.name}` "
+        f"({fixture_meta.get('description', 'trajectory states')}), repeated to fill a batch. "
         "`torch.inference_mode`, channels-last, "
         f"{args.rounds} interleaved rounds "
         f"({args.small_batch_calls} calls per round at batch 1, 1 call at batch 1024); "
         "per-decision latency = call time / batch.",
+        "",
+        f"Spike activity per decision on these states (sinabs hooks): "
+        f"**{activity.snn_spikes:,.0f} spikes**, {activity.snn_synops:,.0f} synaptic operations "
+        f"(ANN: {activity.ann_macs:,.0f} MACs); SNN/student-ANN agreement on them "
+        f"{100 * agreement['cr']:.2f}% (ties {100 * agreement['tied_fraction']:.2f}%).",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPUs ({_cpu_model()}); "
         f"load average {load_start[0]:.2f} at the start, {load_end[0]:.2f} at the end "

@@ -140,15 +140,27 @@ class AlgoConfig:
 
 @dataclass
 class EvalConfig:
-    """Greedy evaluation on fresh jobs, every ``every_frames`` frames."""
+    """Greedy evaluation on fresh jobs: validation jobs decide, test jobs report.
+
+    Job streams (``sdqn_torchrl/streams.py``): the validation jobs (``jobs`` of them, base seed
+    ``validation_seed``) are the periodic evaluation of ``eval.csv`` every ``every_frames``
+    frames and every decision taken on job metrics (keep-best ``policy_best.pt``, stopping
+    behaviour cloning); the test jobs (``test_jobs``, base seed ``test_seed``) are used only for
+    reported numbers (``sdqn-eval``, the pipeline's evaluate stage). ``seed`` is the removed
+    single seed of both: setting it fails with a message naming the two keys.
+    """
 
     every_frames: int = 20_000
-    jobs: int = 5  # fresh jobs (parallel warehouses)
+    jobs: int = 5  # validation jobs (parallel warehouses)
+    test_jobs: int = 10  # test jobs of the reported numbers
     max_steps: int = 8_000
-    seed: int = 12_345
+    validation_seed: int = 12_345
+    test_seed: int = 54_321
+    seed: int | None = None  # removed (selected and reported on the same jobs): an error if set
     safety_filter: bool = False
     # what replaces a colliding move: "stay" (the paper) or "best_safe" (best safe action)
     safety_fallback: str = "stay"
+    output_suffix: str = ""  # sdqn-eval / evaluate stage writes evaluation<suffix>.json
 
 
 @dataclass
@@ -165,9 +177,13 @@ class CollectConfig:
     """Trajectory dataset of the trained policy (the SNN stage's states)."""
 
     num_states: int = 60_000
-    seed: int = 777  # neither the training nor the evaluation seed
+    seed: int = 777  # base seed of the "collect" job stream (sdqn_torchrl/streams.py)
     epsilon: float = 0.05
+    # the held-out split is by episode (whole trajectories on one side), drawn at collection
+    # time with split_seed and recorded in dataset.json; later stages refuse another fraction/seed
     heldout_fraction: float = 0.2
+    split_seed: int = 0
+    dedup: bool = False  # drop held-out states that also occur in the training split
 
 
 @dataclass
@@ -199,8 +215,10 @@ class ConvertConfig:
     sweep_scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0, 7.0])
     sweep_timesteps: list[int] = field(default_factory=lambda: [1, 2, 4, 8, 16, 32, 64, 128])
     sweep_spike_modes: list[str] = field(default_factory=lambda: ["multi", "single"])
-    sweep_states: int = 4_000  # held-out states used by the k / spike-mode sweeps
+    sweep_states: int = 4_000  # held-out states of the k / spike-mode sweeps and snn.json (0: all)
     sweep_timesteps_states: int = 1_000  # held-out states of the (costly) T sweep
+    # files conversion<suffix>.md/.csv, snn<suffix>.json, cr_vs_timesteps<suffix>.png
+    output_suffix: str = ""
 
 
 @dataclass

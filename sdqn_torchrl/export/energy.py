@@ -64,12 +64,6 @@ ENERGY_CONSTANTS: dict[str, EnergyConstant] = {
         0.9,
         "Horowitz, ISSCC 2014",
     ),
-    "speck_synop": EnergyConstant(
-        "Speck synaptic operation (derived range)",
-        (10.0, 20.0),
-        "no per-synop energy is published for Speck; order-of-magnitude range derived from "
-        "published chip power figures (project field notes, section 4)",
-    ),
     "loihi_synop": EnergyConstant(
         "Loihi synaptic operation",
         23.6,
@@ -228,7 +222,7 @@ class EnergyReport:
             return count * pj * 1e-6
 
         mac, add = c["fp32_mac_45nm"], c["fp32_add_45nm"]
-        speck, loihi = c["speck_synop"], c["loihi_synop"]
+        loihi = c["loihi_synop"]
         return [
             {
                 "model": "ANN",
@@ -239,11 +233,6 @@ class EnergyReport:
                 "model": "SNN",
                 "basis": f"45 nm: synops x {add.picojoules} pJ",
                 "estimated_uJ": energy(self.snn_synops, add.picojoules),
-            },
-            {
-                "model": "SNN on Speck",
-                "basis": f"synops x {speck.picojoules[0]:g}-{speck.picojoules[1]:g} pJ (derived range)",
-                "estimated_uJ": energy(self.snn_synops, speck.picojoules),
             },
             {
                 "model": "SNN on Loihi",
@@ -417,7 +406,7 @@ def energy_table(reports: Sequence[EnergyReport]) -> str:
     """One markdown row per report (e.g. the 1, 2, 4, 8 AGV policies); estimates labelled."""
     lines = [
         "| policy | ANN MACs | SNN synops | SNN spikes | ANN 45 nm est. (uJ) | SNN 45 nm est. (uJ) "
-        "| SNN Speck est. (uJ) | ANN latency, CPU batch 1 (ms) | SNN latency, CPU batch 1 (ms) |",
+        "| SNN Loihi est. (uJ) | ANN latency, CPU batch 1 (ms) | SNN latency, CPU batch 1 (ms) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in reports:
@@ -426,12 +415,14 @@ def energy_table(reports: Sequence[EnergyReport]) -> str:
         snn_ms = r.latency_ms.get("snn", {}).get(1)
         lines.append(
             f"| {r.label or '-'} | {r.ann_macs / 1e6:.2f} M | {r.snn_synops / 1e6:.2f} M | "
-            f"{r.snn_spikes:,.0f} | {_uj(est['ANN'])} | {_uj(est['SNN'])} | {_uj(est['SNN on Speck'])} "
+            f"{r.snn_spikes:,.0f} | {_uj(est['ANN'])} | {_uj(est['SNN'])} | {_uj(est['SNN on Loihi'])} "
             f"| {'-' if ann_ms is None else f'{ann_ms:.3g}'} | {'-' if snn_ms is None else f'{snn_ms:.3g}'} |"
         )
     lines.append("")
     lines.append(
-        "Energies: ESTIMATES from operation counts (45 nm: Horowitz ISSCC 2014; Speck: derived "
-        "10-20 pJ/synop range). Latency: measured on this machine's CPU."
+        "Energies: ESTIMATES from operation counts (45 nm: Horowitz ISSCC 2014; Loihi: 23.6 "
+        "pJ/synop, Davies et al. 2018). No per-synop energy is published for Speck, so there is no "
+        "Speck estimate; the paper's Speck figures are measurements (power x latency, Table III). "
+        "Latency: measured on this machine's CPU."
     )
     return "\n".join(lines)

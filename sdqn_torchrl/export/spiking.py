@@ -281,31 +281,30 @@ def spiking_q_values(
 def conversion_rate(reference: torch.Tensor, candidate: torch.Tensor) -> float:
     """The paper's CR: fraction of decisions where two networks choose the same action.
 
+    The same rule as :func:`sdqn_torchrl.modules.snn.conversion_rate` (one helper,
+    :func:`~sdqn_torchrl.modules.snn.decision_agreement`): a tie at the top of the candidate's
+    Q-values (all-zero spike counts included) is a miss.
+
     Args:
         reference: ANN Q-values ``[..., A]`` or actions ``[...]`` (integer dtype).
         candidate: SNN Q-values or actions, same leading shape.
 
     Returns:
-        Agreement in [0, 1]. Q-value ties resolve to the lowest action index (``argmax``).
+        Agreement in [0, 1].
 
     Examples:
         >>> import torch
         >>> conversion_rate(torch.tensor([[0.1, 0.9], [0.8, 0.2]]), torch.tensor([1, 1]))
         0.5
+        >>> conversion_rate(torch.tensor([[0.8, 0.2]]), torch.tensor([[0.0, 0.0]]))  # silent
+        0.0
     """
+    from sdqn_torchrl.modules.snn import decision_agreement
 
-    def actions(x: torch.Tensor) -> torch.Tensor:
-        return x if not torch.is_floating_point(x) else x.argmax(-1)
-
-    ref, cand = actions(reference), actions(candidate)
-    if ref.shape != cand.shape:
-        raise ValueError(
-            f"reference and candidate decide over different shapes: {tuple(ref.shape)} vs "
-            f"{tuple(cand.shape)}; pass Q-values [..., A] or actions [...] for the same states."
-        )
-    if ref.numel() == 0:
+    if reference.numel() == 0 or candidate.numel() == 0:
         raise ValueError("conversion_rate needs at least one decision.")
-    return float((ref.to(cand.device) == cand).float().mean())
+    agree, _, _ = decision_agreement(reference, candidate)
+    return float(agree.float().mean())
 
 
 def tied_fraction(q_values: torch.Tensor) -> float:

@@ -34,6 +34,8 @@ __all__ = [
     "SPIKE_MODES",
     "SpikingQNet",
     "conversion_rate",
+    "conversion_stats",
+    "decision_agreement",
     "to_spiking_policy",
 ]
 
@@ -656,33 +658,65 @@ def to_spiking_policy(
     return spiking_policy
 
 
-def conversion_rate(
+def decision_agreement(
+    reference: torch.Tensor, candidate: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-decision ``(agree, tied, silent)`` masks of a candidate against a reference.
+
+    The rule of every conversion rate in the package: the candidate agrees when its best value
+    is **unique** and sits at the reference's greedy action. A tie at the top, all-zero outputs
+    (a "silent" SNN, no output spike) included, is a disagreement: ``argmax`` would pick the
+    lowest tied index, and a CR counting that would measure how often the reference's best
+    action happens to be action 0. The reference's action is its ``argmax`` (the distillation
+    label). Integer inputs are actions (never tied).
+
+    Args:
+        reference: Q-values ``[..., A]`` or actions ``[...]``.
+        candidate: Q-values ``[..., A]`` or actions ``[...]``, same leading shape.
+
+    Examples:
+        >>> import torch
+        >>> ref = torch.tensor([[0.1, 0.9], [0.8, 0.2], [0.8, 0.2]])
+        >>> agree, tied, silent = decision_agreement(ref, torch.tensor([[0., 2.], [0., 0.], [1., 1.]]))
+        >>> agree.tolist(), tied.tolist(), silent.tolist()
+        ([True, False, False], [False, True, True], [False, True, False])
+    """
+    ref = reference.argmax(-1) if torch.is_floating_point(reference) else reference
+    if torch.is_floating_point(candidate):
+        top = candidate.max(-1, keepdim=True).values
+        tied = (candidate == top).sum(-1) > 1
+        silent = (candidate == 0).all(-1)
+        cand = candidate.argmax(-1)
+    else:
+        cand = candidate
+        tied = silent = torch.zeros(cand.shape, dtype=torch.bool, device=cand.device)
+    if ref.shape != cand.shape:
+        raise ValueError(
+            f"reference and candidate decide over different shapes: {tuple(ref.shape)} vs "
+            f"{tuple(cand.shape)}; pass Q-values [..., A] or actions [...] for the same states."
+        )
+    return (ref.to(cand.device) == cand) & ~tied, tied, silent
+
+
+def conversion_stats(
     ann: nn.Module,
     snn: nn.Module,
     states: torch.Tensor | TensorDictBase,
     batch_size: int = 1024,
     *,
     key: NestedKey = "observation",
-) -> float:
-    """The paper's CR: fraction of states where the SNN's greedy action equals the ANN's.
-
-    Both networks see the same states (``[..., C, H, W]``, any leading dims, bool or float) in
-    batches of ``batch_size``, on the ANN's device. Ties resolve to the lowest action index
-    (``argmax``) for both.
-
-    Args:
-        ann: the reference network (any ``[..., C, H, W] -> [..., A]`` module).
-        snn: the candidate (a :class:`SpikingQNet`, or another ANN).
-        states: a tensor of states, or a tensordict holding them under ``key``.
-        batch_size: states per forward pass.
-        key: the observation entry when ``states`` is a tensordict.
+) -> dict[str, float]:
+    """The paper's CR with the fractions that qualify it: ``cr``, ``tied_fraction`` (the
+    SNN's top output shared by two or more actions, silent ones included), ``silent_fraction``
+    (all outputs zero) and ``states``. Ties are misses (:func:`decision_agreement`).
 
     Examples:
         >>> import torch
         >>> from sdqn_torchrl.modules.qnet import PaperQNet
-        >>> snn = SpikingQNet.from_ann(PaperQNet(5, 5, bias=False), first_layer_scale=5.0)
-        >>> conversion_rate(snn, snn, torch.rand(64, 5, 16, 16) < 0.05)
-        1.0
+        >>> ann = PaperQNet(5, 5, bias=False)
+        >>> stats = conversion_stats(ann, ann, torch.rand(8, 5, 16, 16) < 0.05)
+        >>> stats["cr"], stats["tied_fraction"]
+        (1.0, 0.0)
     """
     if isinstance(states, TensorDictBase):
         states = states.get(key)
@@ -697,10 +731,44 @@ def conversion_rate(
     if flat.shape[0] == 0:
         raise ValueError("conversion_rate needs at least one state.")
     device = next((p.device for p in ann.parameters()), flat.device)
-    agree = 0
+    agree = tied = silent = 0
     with torch.no_grad():
         for chunk in flat.split(int(batch_size)):
             dtype = chunk.dtype if chunk.is_floating_point() else torch.get_default_dtype()
             chunk = chunk.to(device, dtype)  # binary planes may be stored as bool / uint8
-            agree += int((ann(chunk).argmax(-1) == snn(chunk).argmax(-1)).sum())
-    return agree / flat.shape[0]
+            a, t, z = decision_agreement(ann(chunk), snn(chunk))
+            agree, tied, silent = agree + int(a.sum()), tied + int(t.sum()), silent + int(z.sum())
+    n = flat.shape[0]
+    return {"cr": agree / n, "tied_fraction": tied / n, "silent_fraction": silent / n, "states": n}
+
+
+def conversion_rate(
+    ann: nn.Module,
+    snn: nn.Module,
+    states: torch.Tensor | TensorDictBase,
+    batch_size: int = 1024,
+    *,
+    key: NestedKey = "observation",
+) -> float:
+    """The paper's CR: fraction of states where the SNN's greedy action equals the ANN's.
+
+    Both networks see the same states (``[..., C, H, W]``, any leading dims, bool or float) in
+    batches of ``batch_size``, on the ANN's device. A tie at the top of the SNN's outputs
+    (including all-zero outputs) counts as a miss (:func:`decision_agreement`); report
+    :func:`conversion_stats`' ``tied_fraction`` next to it.
+
+    Args:
+        ann: the reference network (any ``[..., C, H, W] -> [..., A]`` module).
+        snn: the candidate (a :class:`SpikingQNet`, or another ANN).
+        states: a tensor of states, or a tensordict holding them under ``key``.
+        batch_size: states per forward pass.
+        key: the observation entry when ``states`` is a tensordict.
+
+    Examples:
+        >>> import torch
+        >>> from sdqn_torchrl.modules.qnet import PaperQNet
+        >>> ann = PaperQNet(5, 5, bias=False)
+        >>> conversion_rate(ann, ann, torch.rand(64, 5, 16, 16) < 0.05)
+        1.0
+    """
+    return conversion_stats(ann, snn, states, batch_size, key=key)["cr"]

@@ -11,13 +11,20 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sdqn_torchrl.training.env_factory import make_env
 
-__all__ = ["collect_trajectories", "dataset_settings", "load_trajectories"]
+__all__ = [
+    "collect_trajectories",
+    "dataset_settings",
+    "load_trajectories",
+    "load_split",
+    "split_by_episode",
+]
 
 
 @torch.no_grad()
@@ -28,40 +35,69 @@ def collect_trajectories(
     out_dir: str | Path | None = None,
     seed: int = 1,
     epsilon: float = 0.05,
+    heldout_fraction: float | None = None,
+    split_seed: int | None = None,
+    dedup: bool | None = None,
 ) -> TensorDict:
     """Roll the greedy ``actor`` out in the training env and keep every agent's visited state.
 
-    The env is the training env of ``cfg`` (collision allowance, shaping, encoder). A small
-    ``epsilon`` of random actions widens the visited set around the greedy path (the SNN must also
-    act right where the ANN's own rare mistakes lead). Idle agents (no task) are dropped.
+    The env is the training env of ``cfg`` (collision allowance, shaping, encoder) on the
+    ``collect`` job stream (:func:`~sdqn_torchrl.streams.stream_seed` of ``seed``): none of
+    its jobs is a training, validation or test job. A small ``epsilon`` of random actions widens
+    the visited set around the greedy path (the SNN must also act right where the ANN's own rare
+    mistakes lead). Idle agents (no task) are dropped.
+
+    Every state carries the ``episode`` (one job of one warehouse, until its episode ends) it
+    came from, and the dataset is split **by episode** (:func:`split_by_episode`): whole
+    trajectories go to the training or the held-out side, so a held-out state is one the
+    student never trained on unless another trajectory passed through it too. That natural
+    overlap is measured (``heldout_in_train``) and printed; ``dedup`` drops those states from
+    the held-out side.
 
     Args:
         cfg: the run's configuration.
         actor: a ``QValueActor`` writing ``("agents", "action")`` and ``("agents", "action_value")``.
         num_states: agent-states to collect.
         out_dir: if given, the dataset is memory-mapped there (``dataset.json`` records the
-            collection settings).
-        seed: env seed of the collection (use one the training and evaluation did not).
+            collection settings and the split).
+        seed: base seed of the collection's job stream.
         epsilon: probability of a random action.
+        heldout_fraction: share of states (whole episodes) held out (default
+            ``cfg.collect.heldout_fraction``).
+        split_seed: seed of the episode split (default ``cfg.collect.split_seed``).
+        dedup: drop held-out states that occur in the training split (default
+            ``cfg.collect.dedup``).
 
     Returns:
         ``TensorDict`` ``[num_states]`` with ``observation`` (bool ``[C, H, W]``), ``q_values``
-        (float ``[A]``) and ``action`` (the teacher's greedy action).
+        (float ``[A]``), ``action`` (the teacher's greedy action), ``episode`` (int64) and
+        ``split`` (int8: 0 train, 1 held out, 2 held out but dropped as a duplicate).
     """
-    env = make_env(cfg, cfg.env.num_envs, seed=seed, device=cfg.device)
+    from sdqn_torchrl.streams import stream_seed
+
+    collect = getattr(cfg, "collect", None)
+    fraction = float(collect.heldout_fraction if heldout_fraction is None else heldout_fraction)
+    split_seed = int(getattr(collect, "split_seed", 0) if split_seed is None else split_seed)
+    dedup = bool(getattr(collect, "dedup", False) if dedup is None else dedup)
+    n_envs = int(cfg.env.num_envs)
+    env = make_env(cfg, n_envs, seed=stream_seed("collect", seed), device=cfg.device)
     gen = torch.Generator(device=cfg.device).manual_seed(seed)
     chunks, total = [], 0
     td = env.reset()
+    episode = torch.arange(n_envs, device=cfg.device)
+    next_episode = n_envs
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         while total < num_states:
             td = actor(td)
             agents = td.get("agents")
             busy = agents.get("phase").squeeze(-1) != 3
+            ep = episode.unsqueeze(-1).expand(busy.shape)
             chunk = TensorDict(
                 {
                     "observation": agents.get("observation")[busy].to(torch.bool),
                     "q_values": agents.get("action_value")[busy].float(),
                     "action": agents.get("action_value")[busy].argmax(-1),
+                    "episode": ep[busy].cpu(),
                 },
                 batch_size=[int(busy.sum())],
             )
@@ -73,14 +109,107 @@ def collect_trajectories(
                 cfg.env.num_actions, action.shape, generator=gen, device=action.device
             )
             agents.set("action", torch.where(noise, random_action, action))
-            _, td = env.step_and_maybe_reset(td)
+            stepped, td = env.step_and_maybe_reset(td)
+            # a warehouse whose episode ended was reset: its next states are a new episode
+            ended = stepped.get(("next", "done")).reshape(n_envs, -1).any(-1)
+            k = int(ended.sum())
+            if k:
+                episode = episode.masked_scatter(
+                    ended, torch.arange(next_episode, next_episode + k, device=episode.device)
+                )
+                next_episode += k
     data = torch.cat(chunks)[:num_states]
+    split, info = split_by_episode(data, fraction, split_seed, dedup=dedup)
+    data.set("split", split)
+    print(
+        f"collect: {len(data)} states from {info['episodes']} episodes; held out "
+        f"{info['heldout_states']} states of {len(info['heldout_episodes'])} episodes; "
+        f"{info['heldout_in_train']} held-out states ({100 * info['heldout_in_train_fraction']:.2f}%) "
+        f"also occur in the training split" + (" (dropped: dedup)" if dedup else "")
+    )
     if out_dir is not None:
         out_dir = Path(out_dir)
         data.memmap_(out_dir / "states")
         settings = dataset_settings(cfg, num_states=len(data), seed=seed, epsilon=epsilon)
+        settings["job_stream"] = {"stream": "collect", "env_seed": stream_seed("collect", seed)}
+        settings["split"] = info
         (out_dir / "dataset.json").write_text(json.dumps(settings, indent=2))
     return data
+
+
+def _state_keys(obs: torch.Tensor) -> np.ndarray:
+    """A 64-bit fingerprint per state (bit-packed planes, hashed), for exact-duplicate tests."""
+    bits = np.packbits(obs.reshape(obs.shape[0], -1).cpu().numpy().astype(bool), axis=1)
+    pad = (-bits.shape[1]) % 8
+    if pad:
+        bits = np.pad(bits, ((0, 0), (0, pad)))
+    words = bits.view(np.uint64)
+    h = np.zeros(words.shape[0], dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for i in range(words.shape[1]):  # over 64-bit words of one state (24 on the paper map)
+            h = (h ^ words[:, i]) * np.uint64(0x9E3779B97F4A7C15)
+            h ^= h >> np.uint64(29)
+    return h
+
+
+def split_by_episode(
+    data: TensorDict, fraction: float, seed: int, dedup: bool = False
+) -> tuple[torch.Tensor, dict[str, Any]]:
+    """Hold out whole episodes: ``(split [N] int8, info)`` for a dataset with an ``episode`` entry.
+
+    Episodes are taken in a seeded random order until the held-out side has at least
+    ``fraction`` of the states (at least one episode on each side). ``split`` is 0 for training
+    states, 1 for held-out ones and 2 for held-out states that also occur (bit-identical) in the
+    training split when ``dedup`` is set. ``info`` records fraction, seed, the held-out episode
+    ids, the counts and ``heldout_in_train`` (the overlap, measured with or without ``dedup``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"observation": torch.rand(6, 1, 2, 2) < 0.5,
+        ...                  "episode": torch.tensor([0, 0, 1, 1, 2, 2])}, [6])
+        >>> split, info = split_by_episode(td, 0.3, seed=0)
+        >>> int((split == 1).sum()), len(info["heldout_episodes"])
+        (2, 1)
+    """
+    if not 0.0 < fraction < 1.0:
+        raise ValueError(f"collect.heldout_fraction must be in (0, 1), got {fraction!r}")
+    episodes = data.get("episode")
+    ids, counts = torch.unique(episodes, return_counts=True)
+    if ids.numel() < 2:
+        raise ValueError(
+            f"the collection holds {ids.numel()} episode(s): a by-episode split needs at least 2. "
+            "Collect more states (collect.num_states) or more warehouses (env.num_envs)."
+        )
+    order = torch.randperm(ids.numel(), generator=torch.Generator().manual_seed(int(seed)))
+    cum = counts[order].cumsum(0)
+    take = int((cum < fraction * len(episodes)).sum()) + 1
+    take = min(max(take, 1), ids.numel() - 1)
+    heldout_ids = ids[order[:take]].sort().values
+    heldout = torch.isin(episodes, heldout_ids)
+    keys = _state_keys(data.get("observation"))
+    held_np = heldout.numpy()
+    in_train = np.isin(keys[held_np], keys[~held_np])
+    split = heldout.to(torch.int8)
+    if dedup:
+        dup = torch.zeros_like(heldout)
+        dup[heldout] = torch.from_numpy(in_train)
+        split[dup] = 2
+    n_held = int(heldout.sum())
+    info = {
+        "by": "episode",
+        "heldout_fraction": float(fraction),
+        "split_seed": int(seed),
+        "dedup": bool(dedup),
+        "episodes": int(ids.numel()),
+        "heldout_episodes": heldout_ids.tolist(),
+        "train_states": int((~heldout).sum()),
+        "heldout_states": n_held - (int(in_train.sum()) if dedup else 0),
+        "heldout_in_train": int(in_train.sum()),
+        "heldout_in_train_fraction": float(in_train.mean()) if n_held else 0.0,
+        "heldout_distinct": int(np.unique(keys[held_np]).size),
+    }
+    return split, info
 
 
 def dataset_settings(
@@ -149,3 +278,59 @@ def _normalise(value: Any) -> Any:
     if isinstance(value, float):
         return round(value, 12)
     return value
+
+
+def load_split(
+    path: str | Path,
+    expect: dict[str, Any] | None = None,
+    *,
+    heldout_fraction: float,
+    split_seed: int,
+    dedup: bool = False,
+) -> tuple[TensorDict, TensorDict]:
+    """``(train, heldout)`` of a dataset, using the by-episode split recorded at collection.
+
+    The split is never re-derived: a stage asking for another ``heldout_fraction`` /
+    ``split_seed`` / ``dedup`` than the recorded one fails (it would measure on other states,
+    possibly training ones), and so does a dataset without a recorded split (collected before
+    splits were by episode: its held-out states were drawn by state index).
+    """
+    path = Path(path)
+    data = load_trajectories(path, expect=expect)
+    folder = path / "states" if (path / "states").exists() else path
+    meta_file = folder.parent / "dataset.json"
+    recorded = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+    info = recorded.get("split")
+    if info is None or "split" not in data.keys():
+        raise ValueError(
+            f"the trajectory dataset at {str(folder.parent)!r} has no recorded by-episode split "
+            "(it predates them: its held-out states were drawn by state index and many are "
+            "copies of training states). Delete the folder (or point source= elsewhere) and "
+            "collect again."
+        )
+    want = {"heldout_fraction": float(heldout_fraction), "split_seed": int(split_seed)}
+    want["dedup"] = bool(dedup)
+    wrong = {
+        k: (info.get(k), v) for k, v in want.items() if _normalise(info.get(k)) != _normalise(v)
+    }
+    if wrong:
+        detail = ", ".join(f"{k}: dataset {got!r} vs config {v!r}" for k, (got, v) in wrong.items())
+        fix = " ".join(f"collect.{k}={got}" for k, (got, _) in wrong.items())
+        raise ValueError(
+            f"the trajectory dataset at {str(folder.parent)!r} was split with other settings "
+            f"({detail}); its held-out states are fixed at collection. Pass {fix} to use its "
+            "split, or delete the folder to collect a new one."
+        )
+    split = (
+        data.get("split").as_tensor()
+        if hasattr(data.get("split"), "as_tensor")
+        else data.get("split")
+    )
+    split = torch.as_tensor(split)
+    held_eps = torch.unique(torch.as_tensor(data.get("episode"))[split > 0]).tolist()
+    if held_eps != list(info["heldout_episodes"]):
+        raise ValueError(
+            f"the split column of {str(folder)!r} does not match dataset.json's held-out episodes: "
+            "the dataset was modified after collection; collect it again."
+        )
+    return data[split == 0], data[split == 1]

@@ -42,6 +42,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import DuelingQNet, PaperQNet, ShortestPathPolicy
+from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.checkpointing import start_run_checkpointer
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
 from sdqn_torchrl.training.run_logger import RunLogger
@@ -358,7 +359,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             f"({cfg.env.num_envs}): each batch holds whole env steps of every warehouse"
         )
 
-    env = make_env(cfg, cfg.env.num_envs, seed=cfg.seed, device=device)
+    # training jobs: the "train" stream of seed (never a validation or test job)
+    env = make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
     eval_env = make_eval_env(cfg, device=device)
     layout = env.base_env.layout
     num_actions = cfg.env.num_actions
@@ -411,7 +413,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
 
     def evaluate() -> dict:
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            metrics = evaluate_policy(eval_env, actor, seed=cfg.eval.seed)
+            # validation jobs: eval.csv, keep-best and stopping BC decide on them (never test)
+            metrics = evaluate_policy(eval_env, actor, seed=eval_env.job_stream[1])
         row = {
             "frames": run_state["frames"],
             "updates": run_state["updates"],

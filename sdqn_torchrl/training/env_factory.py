@@ -108,18 +108,33 @@ def make_env(
 
 
 def make_eval_env(
-    cfg: Any, *, safety_filter: bool | None = None, device: str | torch.device | None = None
+    cfg: Any,
+    *,
+    safety_filter: bool | None = None,
+    device: str | torch.device | None = None,
+    stream: str = "validation",
 ) -> RowMergeTransformedEnv:
-    """The evaluation env: ``cfg.eval.jobs`` fresh jobs (seed ``cfg.eval.seed``), no collision
-    limit and no shaping (collisions are counted, not ended on), the safety filter if asked
-    (default: ``cfg.eval.safety_filter``)."""
-    return make_env(
+    """The evaluation env of a job stream: no collision limit and no shaping (collisions are
+    counted, not ended on), the safety filter if asked (default: ``cfg.eval.safety_filter``).
+
+    ``stream="validation"`` (default): ``cfg.eval.jobs`` jobs of base seed
+    ``cfg.eval.validation_seed``, the jobs every selection decision is made on.
+    ``stream="test"``: ``cfg.eval.test_jobs`` jobs of base seed ``cfg.eval.test_seed``, for
+    reported numbers only. Seeds: :func:`sdqn_torchrl.streams.eval_stream`. Pass the env's
+    ``seed_of_stream`` attribute to ``evaluate_policy(seed=...)``.
+    """
+    from sdqn_torchrl.streams import eval_stream
+
+    seed, jobs = eval_stream(cfg, stream)
+    env = make_env(
         cfg,
-        cfg.eval.jobs,
-        seed=cfg.eval.seed,
+        jobs,
+        seed=seed,
         collision_limit=False,
         shaping=False,
         safety_filter=cfg.eval.safety_filter if safety_filter is None else safety_filter,
         device=device,
         max_steps=cfg.eval.max_steps,
     )
+    env.job_stream = (stream, seed)
+    return env

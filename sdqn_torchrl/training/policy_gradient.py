@@ -39,6 +39,7 @@ from torchrl.objectives.value import GAE
 
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
+from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.checkpointing import start_run_checkpointer
 from sdqn_torchrl.training.dqn import _config_dict, _plot_curve, record_evaluation
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
@@ -261,7 +262,7 @@ def train_policy_gradient(
             f"{algo.ppo_epochs} and {algo.minibatch_size}"
         )
 
-    env = make_env(cfg, cfg.env.num_envs, seed=cfg.seed, device=device)
+    env = make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
     eval_env = make_eval_env(cfg, device=device)
     layout = env.base_env.layout
     actor, critic = make_actor_critic(cfg, env.full_action_spec_unbatched, layout.shape, device)
@@ -309,7 +310,7 @@ def train_policy_gradient(
     def evaluate() -> dict:
         # the greedy policy: the mode (argmax of the logits) of the Categorical
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            metrics = evaluate_policy(eval_env, actor, seed=cfg.eval.seed)
+            metrics = evaluate_policy(eval_env, actor, seed=eval_env.job_stream[1])
         row = {
             "frames": run_state["frames"],
             "updates": run_state["updates"],

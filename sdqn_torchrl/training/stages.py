@@ -17,6 +17,7 @@ alone. Artefacts::
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -27,12 +28,12 @@ from torch import nn
 
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperQNet
-from sdqn_torchrl.modules.snn import SpikingQNet, conversion_rate, to_spiking_policy
+from sdqn_torchrl.modules.snn import SpikingQNet, conversion_stats, to_spiking_policy
 from sdqn_torchrl.training.checkpointing import CheckpointMismatchError
 from sdqn_torchrl.training.collect import (
     collect_trajectories,
     dataset_settings,
-    load_trajectories,
+    load_split,
 )
 from sdqn_torchrl.training.dqn import build_qnet, make_qvalue_actor, seed_everything
 from sdqn_torchrl.training.env_factory import make_eval_env, observation_channels
@@ -40,6 +41,9 @@ from sdqn_torchrl.training.env_factory import make_eval_env, observation_channel
 __all__ = [
     "load_qnet",
     "load_dataset_split",
+    "file_sha256",
+    "read_lineage",
+    "describe_lineage",
     "stage_collect",
     "stage_distill",
     "stage_convert",
@@ -85,18 +89,18 @@ def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
     return net.to(cfg.device).eval()
 
 
-def _split(data, fraction: float, seed: int):
-    n = len(data)
-    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed))
-    cut = int(round(n * (1 - fraction)))
-    return data[perm[:cut]], data[perm[cut:]]
-
-
 def load_dataset_split(cfg: Any, run_dir: Path) -> tuple[TensorDictBase, TensorDictBase]:
-    """``(train, heldout)`` of ``run_dir/trajectories``: the split every stage uses
-    (``cfg.collect.heldout_fraction``, ``cfg.seed``); the dataset must match ``cfg``."""
-    data = load_trajectories(Path(run_dir) / "trajectories", expect=dataset_settings(cfg))
-    return _split(data, cfg.collect.heldout_fraction, cfg.seed)
+    """``(train, heldout)`` of ``run_dir/trajectories``: the by-episode split recorded in its
+    ``dataset.json`` at collection. The dataset must match ``cfg`` (collection settings and
+    ``collect.heldout_fraction`` / ``split_seed`` / ``dedup``); otherwise this fails naming the
+    difference."""
+    return load_split(
+        Path(run_dir) / "trajectories",
+        expect=dataset_settings(cfg),
+        heldout_fraction=cfg.collect.heldout_fraction,
+        split_seed=cfg.collect.split_seed,
+        dedup=cfg.collect.dedup,
+    )
 
 
 def stage_collect(cfg: Any, run_dir: Path) -> dict:
@@ -114,19 +118,71 @@ def stage_collect(cfg: Any, run_dir: Path) -> dict:
     return {"states": len(data), "ones_fraction": float(data["observation"].float().mean())}
 
 
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file (the lineage's parent identity)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_lineage(path: str | Path) -> dict | None:
+    """The ``lineage`` recorded in a ``student.pt`` (``None`` for files written before it)."""
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    return payload.get("lineage") if isinstance(payload, dict) else None
+
+
+def _dataset_record(run_dir: Path) -> dict:
+    meta = run_dir / "trajectories" / "dataset.json"
+    record = json.loads(meta.read_text()) if meta.exists() else {}
+    split = record.get("split", {})
+    return {
+        "num_states": record.get("num_states"),
+        "collect_seed": record.get("seed"),
+        "epsilon": record.get("epsilon"),
+        "job_stream": record.get("job_stream"),
+        "split": {k: v for k, v in split.items() if k != "heldout_episodes"},
+        "heldout_episodes": split.get("heldout_episodes"),
+        "dataset_json_sha256": file_sha256(meta) if meta.exists() else None,
+    }
+
+
 def stage_distill(cfg: Any, run_dir: Path) -> dict:
-    """Hard-label distillation of the teacher into a bias-free student (``student.pt``)."""
+    """Hard-label distillation of the teacher into a bias-free student (``student.pt``).
+
+    Trains on the training side of the by-episode split only. Records its own lineage in
+    ``student.pt`` (``"lineage"``) and ``distill.json``: the stages that ran (distillation
+    epochs, SNN-aware fine-tuning epochs and whether keep-best accepted them), the parent file
+    it started from with its SHA-256 (and the parent's own lineage, when recorded), the teacher
+    and the dataset (collection settings, split).
+    """
     from sdqn_torchrl.training.distill import distill
 
-    teacher = load_qnet(cfg, run_dir / "policy.pt")
+    teacher_path = run_dir / "policy.pt"
+    teacher = load_qnet(cfg, teacher_path)
     train, heldout = load_dataset_split(cfg, run_dir)
     student = None
+    student_path = run_dir / "student.pt"
     if cfg.distill.init_from == "student":
-        student = load_qnet(cfg, run_dir / "student.pt").train()
-    elif cfg.distill.init_from != "teacher":
+        student = load_qnet(cfg, student_path).train()
+        parent = {
+            "kind": "student",
+            "file": str(student_path),
+            "sha256": file_sha256(student_path),
+            "lineage": read_lineage(student_path),  # None: a student from before lineages
+        }
+    elif cfg.distill.init_from == "teacher":
+        parent = {
+            "kind": "teacher",
+            "file": str(teacher_path),
+            "sha256": file_sha256(teacher_path),
+        }
+    else:
         raise ValueError(
             f"distill.init_from must be 'teacher' or 'student', got {cfg.distill.init_from!r}"
         )
+    stages: list[dict] = []
     if cfg.distill.epochs > 0:
         student, report = distill(
             teacher,
@@ -141,6 +197,18 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             seed=cfg.seed,
             device=cfg.device,
             progress=cfg.progress,
+        )
+        stages.append(
+            {
+                "stage": "distill",
+                "labels": "hard (teacher argmax), cross-entropy",
+                "epochs": int(cfg.distill.epochs),
+                "lr": float(cfg.distill.lr),
+                "lr_schedule": cfg.distill.lr_schedule,
+                "batch_size": int(cfg.distill.batch_size),
+                "kept_epoch": int(report["best_epoch"]),
+                "changed_weights": bool(report["best_epoch"] > 0),
+            }
         )
     elif student is None:
         raise ValueError(
@@ -168,12 +236,64 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             device=cfg.device,
             progress=cfg.progress,
         )
+        kept = int(report["snn_finetune"]["best_epoch"])
+        stages.append(
+            {
+                "stage": "snn_finetune",
+                "epochs": int(cfg.distill.snn_epochs),
+                "lr": float(cfg.distill.snn_lr),
+                "timesteps": int(cfg.convert.timesteps),
+                "first_layer_scale": float(cfg.convert.first_layer_scale),
+                "spike_mode": cfg.convert.spike_mode,
+                "kept_epoch": kept,
+                # keep-best returns epoch 0 (its input) when no epoch improved: rejected
+                "accepted": kept > 0,
+            }
+        )
+    lineage = {
+        "stages": stages,
+        "init_from": parent,
+        "teacher": {"file": str(teacher_path), "sha256": file_sha256(teacher_path)},
+        "dataset": _dataset_record(run_dir),
+        "trained_on": {"train_states": len(train), "heldout_states_unused": len(heldout)},
+        "summary": describe_lineage({"stages": stages, "init_from": parent}),
+    }
+    report["lineage"] = lineage
     torch.save(
-        {"state_dict": student.state_dict(), "architecture": student.architecture()},
-        run_dir / "student.pt",
+        {
+            "state_dict": student.state_dict(),
+            "architecture": student.architecture(),
+            "lineage": lineage,
+        },
+        student_path,
     )
     (run_dir / "distill.json").write_text(json.dumps(report, indent=2, default=float))
     return report
+
+
+def describe_lineage(lineage: dict | None, depth: int = 0) -> str:
+    """One sentence per generation: what produced the student (from the recorded lineage).
+
+    Examples:
+        >>> describe_lineage({"stages": [{"stage": "distill", "epochs": 6, "kept_epoch": 6,
+        ...     "changed_weights": True}], "init_from": {"kind": "teacher"}})
+        'from the teacher: 6 distillation epochs (kept epoch 6)'
+    """
+    if lineage is None:
+        return "unrecorded (a file from before lineages were recorded)"
+    parts = []
+    for st in lineage.get("stages", []):
+        if st["stage"] == "distill":
+            parts.append(f"{st['epochs']} distillation epochs (kept epoch {st['kept_epoch']})")
+        elif st["stage"] == "snn_finetune":
+            verdict = "accepted" if st["accepted"] else "rejected by keep-best"
+            parts.append(f"{st['epochs']} SNN-aware fine-tuning epoch(s), {verdict}")
+    parent = lineage.get("init_from", {})
+    head = "from the teacher" if parent.get("kind") == "teacher" else "from a student"
+    text = f"{head}: " + ("; ".join(parts) if parts else "no training stage")
+    if parent.get("kind") == "student":
+        text += f" <- [{describe_lineage(parent.get('lineage'), depth + 1)}]"
+    return text
 
 
 def build_snn(cfg: Any, ann: nn.Module, **overrides) -> SpikingQNet:
@@ -198,20 +318,26 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
 
     Writes ``snn.json`` (the deployed SNN's settings), ``conversion.csv`` and ``conversion.md``:
     CR at the configured T for every k of ``sweep_scales`` with and without distillation and
-    for every spike mode (Table II), and CR against T for the raw and distilled networks.
+    for every spike mode (Table II), and CR against T for the raw and distilled networks, each
+    CR next to the fraction of tied / silent SNN outputs (ties count as misses). States: the
+    held-out side of the dataset's by-episode split (``convert.sweep_states`` of them; 0 = all).
     The raw teacher has biases: its conversion drops them (what conversion without
-    distillation costs).
+    distillation costs). ``convert.output_suffix`` names the files ``conversion<suffix>.md``,
+    ``snn<suffix>.json``, ... (``snn.json``, the deployed SNN, only without a suffix).
     """
     teacher = load_qnet(cfg, run_dir / "policy.pt")
     student = load_qnet_student(cfg, run_dir)
     _, heldout = load_dataset_split(cfg, run_dir)
-    states = heldout["observation"][: cfg.convert.sweep_states].float()
+    n_states = int(cfg.convert.sweep_states)
+    states = heldout["observation"][: n_states if n_states > 0 else len(heldout)].float()
+    suffix = _suffix(getattr(cfg.convert, "output_suffix", ""))
     rows = []
     nets = {"raw": teacher, "distilled": student} if student is not None else {"raw": teacher}
     for label, ann in nets.items():
         for mode in cfg.convert.sweep_spike_modes:
             for k in cfg.convert.sweep_scales:
                 snn = build_snn(cfg, ann, first_layer_scale=float(k), spike_mode=mode)
+                stats = conversion_stats(teacher, snn, states)
                 rows.append(
                     {
                         "sweep": "scale",
@@ -219,12 +345,16 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
                         "spike_mode": mode,
                         "k": float(k),
                         "timesteps": cfg.convert.timesteps,
-                        "cr": conversion_rate(teacher, snn, states),
+                        "cr": stats["cr"],
+                        "tied_fraction": stats["tied_fraction"],
+                        "silent_fraction": stats["silent_fraction"],
+                        "states": stats["states"],
                     }
                 )
         t_states = states[: cfg.convert.sweep_timesteps_states]
         for t in cfg.convert.sweep_timesteps:
             snn = build_snn(cfg, ann, timesteps=int(t))
+            stats = conversion_stats(teacher, snn, t_states)
             rows.append(
                 {
                     "sweep": "timesteps",
@@ -232,29 +362,46 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
                     "spike_mode": cfg.convert.spike_mode,
                     "k": cfg.convert.first_layer_scale,
                     "timesteps": int(t),
-                    "cr": conversion_rate(teacher, snn, t_states),
+                    "cr": stats["cr"],
+                    "tied_fraction": stats["tied_fraction"],
+                    "silent_fraction": stats["silent_fraction"],
+                    "states": stats["states"],
                 }
             )
     deployed = student if student is not None else teacher
     snn = build_snn(cfg, deployed)
-    cr = conversion_rate(teacher, snn, states)
+    stats = conversion_stats(teacher, snn, states)
     settings = {
         "source": "student.pt" if student is not None else "policy.pt",
         "timesteps": cfg.convert.timesteps,
         "first_layer_scale": cfg.convert.first_layer_scale,
         "spike_mode": cfg.convert.spike_mode,
         "readout": cfg.convert.readout,
-        "conversion_rate": cr,
+        "conversion_rate": stats["cr"],
+        "tied_fraction": stats["tied_fraction"],
+        "silent_fraction": stats["silent_fraction"],
         "states": len(states),
+        "states_from": "held-out episodes of the by-episode split (dataset.json)",
     }
-    (run_dir / "snn.json").write_text(json.dumps(settings, indent=2))
-    with (run_dir / "conversion.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    (run_dir / "conversion.md").write_text(_conversion_markdown(rows, cfg))
-    _plot_cr(rows, run_dir / "cr_vs_timesteps.png")
+    (run_dir / f"snn{suffix}.json").write_text(json.dumps(settings, indent=2))
+    if rows:
+        with (run_dir / f"conversion{suffix}.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        (run_dir / f"conversion{suffix}.md").write_text(
+            _conversion_markdown(rows, cfg, len(states))
+        )
+        if any(r["sweep"] == "timesteps" for r in rows):
+            _plot_cr(rows, run_dir / f"cr_vs_timesteps{suffix}.png")
     return settings
+
+
+def _suffix(value: str | None) -> str:
+    value = str(value or "")
+    if value and not all(c.isalnum() or c in "_-." for c in value):
+        raise ValueError(f"output_suffix={value!r} may hold only letters, digits, '_', '-' and '.'")
+    return value
 
 
 def load_qnet_student(cfg: Any, run_dir: Path) -> nn.Module | None:
@@ -280,15 +427,20 @@ def load_snn(cfg: Any, run_dir: Path) -> SpikingQNet:
 
 
 def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "snn")) -> dict:
-    """Job metrics on fresh jobs: the ANN as trained, the SNN with the safety filter."""
+    """Job metrics on the **test** jobs (``eval.test_jobs``, ``eval.test_seed``): the ANN as
+    trained, the student and the SNN with the safety filter. Reported numbers only: nothing
+    reads them to choose or stop anything (selection uses the validation jobs)."""
+    from sdqn_torchrl.streams import eval_stream
+
     results = {}
-    path = run_dir / "evaluation.json"
+    path = run_dir / f"evaluation{_suffix(getattr(cfg.eval, 'output_suffix', ''))}.json"
     if path.exists():
         results = json.loads(path.read_text())
     teacher = load_qnet(cfg, run_dir / "policy.pt")
     actor = make_qvalue_actor(teacher, cfg.env.num_actions)
+    seed, jobs = eval_stream(cfg, "test")
     for name in which:
-        seed_everything(cfg.eval.seed)
+        seed_everything(seed)
         if name == "ann":
             policy, safety = actor, cfg.eval.safety_filter
         elif name == "student":
@@ -300,10 +452,12 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
             policy, safety = to_spiking_policy(actor, snn=load_snn(cfg, run_dir)), True
         else:
             raise ValueError(f"policy must be 'ann', 'student' or 'snn', got {name!r}")
-        env = make_eval_env(cfg, safety_filter=safety)
-        metrics = evaluate_policy(env, policy, seed=cfg.eval.seed, progress=cfg.progress)
+        env = make_eval_env(cfg, safety_filter=safety, stream="test")
+        metrics = evaluate_policy(env, policy, seed=seed, progress=cfg.progress)
         results[name] = {
+            "job_stream": {"stream": "test", "test_seed": int(cfg.eval.test_seed), "jobs": jobs},
             "safety_filter": safety,
+            "safety_fallback": cfg.eval.safety_fallback if safety else None,
             **metrics.summary(),
             "jobs_detail": metrics.to_dict(),
         }
@@ -320,7 +474,8 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     teacher = load_qnet(cfg, run_dir / "policy.pt")
     snn = load_snn(cfg, run_dir)
     _, heldout = load_dataset_split(cfg, run_dir)
-    states = heldout["observation"][: cfg.convert.sweep_states].float()
+    n_states = int(cfg.convert.sweep_states)
+    states = heldout["observation"][: n_states if n_states > 0 else len(heldout)].float()
     input_shape = tuple(states.shape[1:])
     report = export.speck_report(snn, input_shape=input_shape)
     (out / "speck_report.md").write_text(report.to_markdown())
@@ -356,15 +511,25 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     return result
 
 
-def _conversion_markdown(rows: list[dict], cfg: Any) -> str:
+def _conversion_markdown(rows: list[dict], cfg: Any, n_states: int | None = None) -> str:
+    def cell(r: dict) -> str:
+        return f"{100 * r['cr']:.2f} ({100 * r['tied_fraction']:.1f})"
+
+    scales = sorted({r["k"] for r in rows if r["sweep"] == "scale"})
+    times = sorted({r["timesteps"] for r in rows if r["sweep"] == "timesteps"})
     lines = [
-        f"# Conversion rate (CR, %) at T={cfg.convert.timesteps}",
+        f"# Conversion rate (CR, %) at T={cfg.convert.timesteps}"
+        + (f", {n_states} held-out states" if n_states else ""),
         "",
-        "| network | spike mode | "
-        + " | ".join(f"k={k:g}" for k in cfg.convert.sweep_scales)
-        + " |",
-        "|---|---|" + "---|" * len(cfg.convert.sweep_scales),
+        "In parentheses: % of states whose SNN output is tied at the top (all-zero outputs "
+        "included); a tie counts as a miss.",
+        "",
     ]
+    if scales:
+        lines += [
+            "| network | spike mode | " + " | ".join(f"k={k:g}" for k in scales) + " |",
+            "|---|---|" + "---|" * len(scales),
+        ]
     for net in ("raw", "distilled"):
         for mode in cfg.convert.sweep_spike_modes:
             cells = [
@@ -373,23 +538,35 @@ def _conversion_markdown(rows: list[dict], cfg: Any) -> str:
                 if r["sweep"] == "scale" and r["network"] == net and r["spike_mode"] == mode
             ]
             if cells:
-                lines.append(
-                    f"| {net} | {mode} | "
-                    + " | ".join(f"{100 * r['cr']:.2f}" for r in cells)
-                    + " |"
-                )
-    lines += [
-        "",
-        f"# CR (%) against time steps T (k={cfg.convert.first_layer_scale:g}, "
-        f"{cfg.convert.spike_mode}-spike)",
-        "",
-        "| network | " + " | ".join(f"T={t}" for t in cfg.convert.sweep_timesteps) + " |",
-        "|---|" + "---|" * len(cfg.convert.sweep_timesteps),
-    ]
-    for net in ("raw", "distilled"):
-        cells = [r for r in rows if r["sweep"] == "timesteps" and r["network"] == net]
-        if cells:
-            lines.append(f"| {net} | " + " | ".join(f"{100 * r['cr']:.2f}" for r in cells) + " |")
+                lines.append(f"| {net} | {mode} | " + " | ".join(cell(r) for r in cells) + " |")
+    silent = [r for r in rows if r["sweep"] == "scale"]
+    if silent:
+        lines += ["", "Silent outputs (all zero, % of states):", ""]
+        lines += ["| network | spike mode | " + " | ".join(f"k={k:g}" for k in scales) + " |"]
+        lines += ["|---|---|" + "---|" * len(scales)]
+        for net in ("raw", "distilled"):
+            for mode in cfg.convert.sweep_spike_modes:
+                cells = [r for r in silent if r["network"] == net and r["spike_mode"] == mode]
+                if cells:
+                    lines.append(
+                        f"| {net} | {mode} | "
+                        + " | ".join(f"{100 * r['silent_fraction']:.1f}" for r in cells)
+                        + " |"
+                    )
+    if times:
+        t_states = next(r["states"] for r in rows if r["sweep"] == "timesteps")
+        lines += [
+            "",
+            f"# CR (%) against time steps T (k={cfg.convert.first_layer_scale:g}, "
+            f"{cfg.convert.spike_mode}-spike, {t_states} states; tied % in parentheses)",
+            "",
+            "| network | " + " | ".join(f"T={t}" for t in times) + " |",
+            "|---|" + "---|" * len(times),
+        ]
+        for net in ("raw", "distilled"):
+            cells = [r for r in rows if r["sweep"] == "timesteps" and r["network"] == net]
+            if cells:
+                lines.append(f"| {net} | " + " | ".join(cell(r) for r in cells) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -14,7 +14,7 @@ __all__ = ["CollisionAllowance"]
 
 
 class CollisionAllowance(EpisodeCounter):
-    """Lets an episode survive up to ``limit`` collisions, then terminates it (paper, Algorithm 1).
+    """Lets an episode survive up to ``limit`` collisions, then truncates it (paper, Algorithm 1).
 
     The wrapped env reports, per step and per agent, whether the attempted move was blocked
     (``collision_key``, bool, for example ``("agents", "collision")`` of shape ``[*B, A, 1]``). The
@@ -23,11 +23,15 @@ class CollisionAllowance(EpisodeCounter):
     number of colliding agent-steps summed over agents, so with one agent it is exactly the paper's
     ``c_count``. While ``count <= limit`` the episode goes on (the env has already left the
     colliding AGVs on their previous cell, which is the paper's "revert to the previous
-    position"); on the step where ``count > limit`` the episode is terminated: every key of
-    ``done_keys`` is set to ``True``, by default all ``"done"`` and ``"terminated"`` leaves of the
-    parent's done spec (the root ones and the per-agent ones such as ``("agents", "done")``), so
-    the Q-target does not bootstrap and collectors reset the environment. ``"truncated"`` is left
-    alone: running out of collisions is a failure, not a time limit.
+    position"); on the step where ``count > limit`` the episode is **truncated**: every key of
+    ``done_keys`` is set to ``True``, by default all ``"done"`` and ``"truncated"`` leaves of the
+    parent's done spec (the root ones and the per-agent ``("agents", "done")``), so collectors
+    reset the environment. ``"terminated"`` is left alone: the limit is a rule of the exploration
+    scheme, not a terminal state of the warehouse, so every AGV's Q-target still bootstraps
+    through that step (a colliding AGV's penalty is in its reward). Real terminals (leg ends,
+    the env's own ``("agents", "terminated")``) stay as the env wrote them. Pass
+    ``done_keys=[...]`` with the ``"terminated"`` leaves to get the old "terminate everyone"
+    behaviour.
 
     ``limit=0`` is the strict baseline: the first collision ends the episode.
 
@@ -46,7 +50,7 @@ class CollisionAllowance(EpisodeCounter):
             (the paper's ``R_fail``); by default the env's own collision reward is kept. The reward
             entry must have the collision entry's shape.
         done_keys: the done-like entries set to ``True`` when the limit is exceeded. Defaults to
-            every leaf called ``"done"`` or ``"terminated"`` in the parent's done spec.
+            every leaf called ``"done"`` or ``"truncated"`` in the parent's done spec.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -58,12 +62,13 @@ class CollisionAllowance(EpisodeCounter):
         >>> td = env.rollout(100)  # random actions; stops when the first episode ends
         >>> td["next", "collision_count"].shape[-1]
         1
-        >>> ended = td["next", "terminated"][:, -1].squeeze(-1)
+        >>> ended = td["next", "truncated"][:, -1].squeeze(-1)
         >>> bool((td["next", "collision_count"][:, -1].squeeze(-1)[ended] > 3).all())
         True
     """
 
-    done_leaves = ("done", "terminated")
+    done_leaves = ("done", "truncated")
+    required_leaf = "truncated"
     input_arg, input_what = "collision_key", "boolean per-step collision"
 
     def __init__(

@@ -22,6 +22,7 @@ TINY = [
     "algo.batch_size=16",
     "algo.buffer_size=500",
     "eval.jobs=1",
+    "eval.test_jobs=2",
     "eval.max_steps=20",
     "collect.num_states=200",
     "distill.epochs=1",
@@ -81,15 +82,31 @@ def test_conversion_table_has_the_paper_layout(pipeline_run):
         "| distilled | single |",
     ):
         assert row in md
+    assert "tied at the top" in md and "Silent outputs" in md
+    cfg = _cfg(TINY)
     snn = json.loads((run_dir / "snn.json").read_text())
-    assert snn["source"] == "student.pt" and 0.0 <= snn["conversion_rate"] <= 1.0
+    assert snn["source"] == "student.pt" and snn["states"] == 40
+    # the recorded CR is the tie-aware CR of the deployed SNN on the first held-out states
+    from sdqn_torchrl.modules.snn import conversion_stats
+
+    _, heldout = stages.load_dataset_split(cfg, run_dir)
+    stats = conversion_stats(
+        stages.load_qnet(cfg, run_dir / "policy.pt"),
+        stages.load_snn(cfg, run_dir),
+        heldout["observation"][:40].float(),
+    )
+    assert snn["conversion_rate"] == stats["cr"]
+    assert snn["tied_fraction"] == stats["tied_fraction"]
 
 
 def test_snn_is_evaluated_with_the_safety_filter(pipeline_run):
     _, run_dir, _ = pipeline_run
     ev = json.loads((run_dir / "evaluation.json").read_text())
     assert ev["snn"]["safety_filter"] is True and ev["snn"]["collisions"] == 0
-    assert "ann" in ev
+    # reported numbers come from the test jobs (eval.test_jobs of them), not the validation ones
+    for name in ("ann", "snn"):
+        assert ev[name]["job_stream"]["stream"] == "test"
+        assert ev[name]["jobs"] == 2 and len(ev[name]["jobs_detail"]["finished"]) == 2
 
 
 def test_export_stage_results(pipeline_run):
@@ -97,7 +114,10 @@ def test_export_stage_results(pipeline_run):
     ex = json.loads((run_dir / "export" / "export.json").read_text())
     assert ex["speck_verdict"] == "PASS"
     assert ex["nir_exact"] is True
-    assert "stub" in ex["samna"] or "not installed" in ex["samna"] or "real" in ex["samna"]
+    from sdqn_torchrl.export import samna_status
+
+    assert ex["samna"] == samna_status().message()  # what this interpreter has, found
+    assert samna_status().kind == "real" or "samna" not in __import__("sys").modules
 
 
 def test_stage_without_its_input_fails_clearly(tmp_path):
@@ -118,8 +138,23 @@ def test_wrong_policy_file_for_the_config(pipeline_run, tmp_path):
 def test_distillation_can_continue_from_the_student(pipeline_run):
     _, run_dir, _ = pipeline_run
     cfg = _cfg([*TINY, "distill.init_from=student"])
+    parent_hash = stages.file_sha256(run_dir / "student.pt")
+    parent_lineage = stages.read_lineage(run_dir / "student.pt")
     report = stages.stage_distill(cfg, run_dir)
-    assert 0.0 <= report["final_agreement"] <= 1.0
+    assert report["final_agreement"] == max(
+        [report["initial_agreement"]] + [h["heldout_agreement"] for h in report["history"]]
+    )  # keep-best returned the best epoch's student
+    # lineage recorded automatically: parent file, its hash and the parent's own lineage
+    lineage = stages.read_lineage(run_dir / "student.pt")
+    assert lineage == json.loads((run_dir / "distill.json").read_text())["lineage"]
+    assert lineage["init_from"]["kind"] == "student"
+    assert lineage["init_from"]["sha256"] == parent_hash
+    assert lineage["init_from"]["lineage"] == parent_lineage
+    assert parent_lineage["init_from"]["kind"] == "teacher"
+    assert [st["stage"] for st in lineage["stages"]] == ["distill"]
+    assert lineage["stages"][0]["epochs"] == 1
+    assert lineage["dataset"]["split"]["by"] == "episode"
+    assert lineage["summary"].startswith("from a student: 1 distillation epochs")
     with pytest.raises(ValueError, match="init_from"):
         stages.stage_distill(_cfg([*TINY, "distill.init_from=nope"]), run_dir)
 
@@ -130,9 +165,13 @@ def test_snn_aware_finetuning_stage_alone(pipeline_run):
     report = stages.stage_distill(_cfg(over), run_dir)
     tuned = report["snn_finetune"]
     assert tuned["config"]["first_layer_scale"] == 7.0 and tuned["config"]["timesteps"] == 4
-    assert len(tuned["history"]) == 1 and 0.0 <= tuned["final_agreement"] <= 1.0
+    assert len(tuned["history"]) == 1
     saved = json.loads((run_dir / "distill.json").read_text())
-    assert saved["snn_finetune"]["best_epoch"] in (0, 1)
+    best = saved["snn_finetune"]["best_epoch"]
+    # the lineage says whether keep-best accepted the SNN-aware epoch
+    stage = saved["lineage"]["stages"][-1]
+    assert stage["stage"] == "snn_finetune" and stage["accepted"] == (best == 1)
+    assert ("accepted" if best == 1 else "rejected by keep-best") in saved["lineage"]["summary"]
     assert "| SNN-aware fine-tuning | teacher/SNN final agreement" in stages.summary_table(run_dir)
     with pytest.raises(ValueError, match="distill.epochs=0 skips distillation"):
         stages.stage_distill(_cfg([*TINY, "distill.epochs=0"]), run_dir)
@@ -148,3 +187,60 @@ def test_a_dataset_collected_differently_is_not_reused(pipeline_run):
         with pytest.raises(ValueError, match="collected with other settings") as err:
             stages.stage_convert(_cfg([*TINY, override]), run_dir)
         assert named in str(err.value) and "delete the folder" in str(err.value)
+
+
+def test_the_held_out_split_is_by_episode_and_recorded(pipeline_run):
+    cfg, run_dir, _ = pipeline_run
+    meta = json.loads((run_dir / "trajectories" / "dataset.json").read_text())
+    split = meta["split"]
+    assert split["by"] == "episode" and split["heldout_fraction"] == 0.2
+    train, heldout = stages.load_dataset_split(cfg, run_dir)
+    assert len(train) == split["train_states"] and len(heldout) == split["heldout_states"]
+    # whole trajectories on one side
+    held_eps = set(heldout["episode"].tolist())
+    assert held_eps == set(split["heldout_episodes"])
+    assert not held_eps & set(train["episode"].tolist())
+    assert 0 <= split["heldout_in_train"] <= len(heldout)
+
+
+def test_a_stage_refuses_another_split_than_the_recorded_one(pipeline_run):
+    _, run_dir, _ = pipeline_run
+    for override, named in (
+        ("collect.heldout_fraction=0.3", "collect.heldout_fraction=0.2"),
+        ("collect.split_seed=5", "collect.split_seed=0"),
+        ("collect.dedup=true", "collect.dedup=False"),
+    ):
+        with pytest.raises(ValueError, match="split with other settings") as err:
+            stages.stage_convert(_cfg([*TINY, override]), run_dir)
+        assert named in str(err.value)
+
+
+def test_a_dataset_without_a_recorded_split_is_refused(pipeline_run, tmp_path):
+    import shutil
+
+    cfg, run_dir, _ = pipeline_run
+    shutil.copytree(run_dir / "trajectories", tmp_path / "trajectories")
+    meta_file = tmp_path / "trajectories" / "dataset.json"
+    meta = json.loads(meta_file.read_text())
+    del meta["split"]  # a collection from before the by-episode split
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="no recorded by-episode split"):
+        stages.load_dataset_split(cfg, tmp_path)
+
+
+def test_the_removed_eval_seed_fails_naming_the_two_streams(pipeline_run):
+    _, run_dir, _ = pipeline_run
+    with pytest.raises(ValueError, match="eval.validation_seed.*eval.test_seed"):
+        stages.stage_evaluate(_cfg([*TINY, "eval.seed=3"]), run_dir, which=("ann",))
+
+
+def test_output_suffixes_name_the_files(pipeline_run):
+    _, run_dir, _ = pipeline_run
+    over = [*TINY, "convert.output_suffix=_k7", "convert.sweep_scales=[7.0]"]
+    over += ["convert.sweep_timesteps=[]", "convert.sweep_spike_modes=[multi]"]
+    before = (run_dir / "snn.json").read_text()
+    stages.stage_convert(_cfg(over), run_dir)
+    assert (run_dir / "snn_k7.json").exists() and (run_dir / "conversion_k7.md").exists()
+    assert (run_dir / "snn.json").read_text() == before  # the deployed SNN is untouched
+    stages.stage_evaluate(_cfg([*TINY, "eval.output_suffix=_ann"]), run_dir, which=("ann",))
+    assert "ann" in json.loads((run_dir / "evaluation_ann.json").read_text())

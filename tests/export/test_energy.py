@@ -80,8 +80,11 @@ def test_estimates_are_counts_times_labelled_constants(report):
     rows = {row["model"]: row for row in report.estimates()}
     assert rows["ANN"]["estimated_uJ"] == pytest.approx(8_645_120 * 4.6e-6)
     assert rows["SNN"]["estimated_uJ"] == pytest.approx(report.snn_synops * 0.9e-6)
-    low, high = rows["SNN on Speck"]["estimated_uJ"]
-    assert (low, high) == pytest.approx((report.snn_synops * 10e-6, report.snn_synops * 20e-6))
+    assert rows["SNN on Loihi"]["estimated_uJ"] == pytest.approx(report.snn_synops * 23.6e-6)
+    # no per-synop energy is published for Speck: no Speck estimate, no uncited constant
+    assert "SNN on Speck" not in rows
+    assert all("Speck" not in c.name for c in ENERGY_CONSTANTS.values())
+    assert "10-20" not in report.to_markdown()
     assert ENERGY_CONSTANTS["fp32_mac_45nm"].picojoules == 4.6
     assert "Horowitz" in ENERGY_CONSTANTS["fp32_mac_45nm"].source
 

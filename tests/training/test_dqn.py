@@ -173,3 +173,28 @@ def test_eval_log_keeps_every_column_in_the_newest_rows_order(tmp_path):
     assert reader.fieldnames == ["frames", "updates", "completion_degree", "legs_completed"]
     assert rows[0]["frames"] == "100" and rows[0]["legs_completed"] == ""
     assert rows[1]["completion_degree"] == "0.75"
+
+
+def test_dqn_target_bootstraps_through_a_collision_limit_truncation():
+    from sdqn_torchrl.training.dqn import build_dqn_objective
+
+    cfg = TrainConfig()
+    cfg.env.num_agvs = 2
+    cfg.collision.limit = 0
+    env = make_env(cfg, 1, seed=0)
+    td = env.reset()
+    mask = td["agents", "action_mask"]
+    blocked = (~mask).float().argmax(-1)
+    td["agents", "action"] = torch.stack([blocked[:, 0], torch.full_like(blocked[:, 0], 4)], -1)
+    step = env.step(td)
+    assert step["next", "done"].all()
+    samples = agents_to_samples(step)
+    assert samples["next", "done"].all()
+    assert not samples["next", "terminated"].any()  # both AGVs bootstrap
+    net = PaperQNet(5, 5)
+    loss, _, _ = build_dqn_objective(cfg.algo, make_qvalue_actor(net, 5, multi_agent=False))
+    boot = loss(samples.clone())["loss"]
+    cut = samples.clone()
+    cut["next", "terminated"] = torch.ones_like(cut["next", "terminated"])
+    # the truncated transition's target includes gamma * Q_target(next): it differs from a cut one
+    assert not torch.allclose(boot, loss(cut)["loss"])

@@ -1,4 +1,4 @@
-"""CollisionAllowance: Algorithm 1's counting, termination, penalty, partial resets, specs."""
+"""CollisionAllowance: Algorithm 1's counting, truncation, penalty, partial resets, specs."""
 
 from __future__ import annotations
 
@@ -37,15 +37,15 @@ def test_count_is_cumulative_colliding_agent_steps():
     # the count is also handed back as state: the root entry of step t is "next" of step t-1
     torch.testing.assert_close(td["collision_count"][:, 1:], td["next", "collision_count"][:, :-1])
     assert (td["collision_count"][:, 0] == 0).all()
-    assert not td["next", "terminated"].any()
+    assert not td["next", "truncated"].any()
 
 
 @pytest.mark.parametrize("limit", [0, 1, 5])
-def test_terminates_exactly_when_count_exceeds_limit(limit):
+def test_truncates_exactly_when_count_exceeds_limit(limit):
     env = dots_env(limit=limit)
     td = env.rollout(200, break_when_any_done=False)
     count = td["next", "collision_count"].squeeze(-1)
-    ended = td["next", "terminated"].squeeze(-1)
+    ended = td["next", "truncated"].squeeze(-1)
     # rollout resets an env after its episode ends: check each env's first episode
     first_end = ended.float().argmax(-1)
     assert ended.any(-1).all(), "every env should run out of collisions in 200 random steps"
@@ -53,10 +53,11 @@ def test_terminates_exactly_when_count_exceeds_limit(limit):
         t_end = int(first_end[env_idx])
         assert count[env_idx, t_end] > limit
         assert (count[env_idx, :t_end] <= limit).all()
-        # every done-like flag is set on the ending step, for the root and every agent
-        for key in ["done", "terminated", ("dots", "done"), ("dots", "terminated")]:
+        # done and truncated are set on the ending step, root and every agent's done; nothing
+        # is terminated: the limit truncates, Q-targets bootstrap
+        for key in ["done", "truncated", ("dots", "done")]:
             assert td["next", key][env_idx, t_end].all(), key
-        assert not td["next", "truncated"][env_idx, t_end].any()
+        assert not td["next", "terminated"][env_idx, t_end].any()
 
 
 def test_limit_zero_first_collision_ends_the_episode():
@@ -67,7 +68,8 @@ def test_limit_zero_first_collision_ends_the_episode():
     td = env.step(td)
     collided = td["next", "dots", "bumped"].any(-2).squeeze(-1)
     assert collided.any()
-    assert torch.equal(td["next", "terminated"].squeeze(-1), collided)
+    assert torch.equal(td["next", "truncated"].squeeze(-1), collided)
+    assert not td["next", "terminated"].any()
     assert torch.equal(td["next", "dots", "done"].all(-2).squeeze(-1), collided)
 
 
@@ -179,7 +181,8 @@ def test_rmfs_blocked_moves_count_and_end_the_episode():
         total = total + collided
         ended = total > 4
         assert torch.equal(step["next", "collision_count"].squeeze(-1), total)
-        assert torch.equal(step["next", "terminated"].squeeze(-1), ended)
+        assert torch.equal(step["next", "truncated"].squeeze(-1), ended)
+        assert not step["next", "terminated"].any()
         agent_done = step["next", "agents", "done"].squeeze(-1)
         assert agent_done[ended].all()
         goal = step["next", "agents", "goal_reached"].squeeze(-1)
@@ -203,3 +206,42 @@ def test_rmfs_partial_reset():
     out = env.reset(td)
     assert out["collision_count"][0].item() == 0
     torch.testing.assert_close(out["collision_count"][1:], count[1:])
+
+
+def test_limit_truncates_a_2_agv_episode_and_leaves_the_bystander_non_terminal():
+    # issue 11: the limit used to set every AGV's ("agents", "terminated"), so the Q-target of
+    # an AGV that did nothing wrong stopped bootstrapping
+    env = TransformedEnv(
+        rmfs.RMFSEnv(layout="paper", num_agvs=2, batch_size=[1], seed=0), CollisionAllowance(0)
+    )
+    td = env.reset()
+    blocked = blocked_actions(td, ("agents", "action_mask"))
+    assert blocked[0, 0] != 4, "agent 0 must have a blocked move at the start cell"
+    td["agents", "action"] = torch.stack([blocked[:, 0], torch.full_like(blocked[:, 0], 4)], -1)
+    step = env.step(td)["next"]
+    collided = step["agents", "collision"].squeeze(-1)[0]
+    assert collided.tolist() == [True, False]
+    assert step["done"].all() and step["truncated"].all()  # the collector resets the warehouse
+    assert step["agents", "done"].all()
+    assert not step["terminated"].any()
+    assert not step["agents", "terminated"][0, 1].any()  # the AGV that did not collide
+    assert not step["agents", "terminated"][0, 0].any()  # the limit is not a terminal state
+
+
+def test_leg_end_stays_terminal_under_the_collision_limit():
+    env = TransformedEnv(
+        rmfs.RMFSEnv(layout="paper", num_agvs=1, batch_size=[1], seed=0), CollisionAllowance(0)
+    )
+    from sdqn_torchrl.modules import ShortestPathPolicy
+
+    planner = ShortestPathPolicy(env.base_env.layout)
+    td = env.reset()
+    for _ in range(60):
+        step = env.step(planner(td))
+        nxt = step["next"]
+        if nxt["agents", "goal_reached"].any():
+            assert nxt["agents", "terminated"].all()  # a real terminal: no bootstrap
+            assert not nxt["truncated"].any() and not nxt["done"].any()
+            return
+        td = step["next"]
+    raise AssertionError("the planner should reach its first pod within 60 steps")
