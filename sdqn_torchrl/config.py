@@ -41,6 +41,8 @@ class EnvConfig:
     goal_reward: float = 1.0
     collision_reward: float = -1.0
     station_assignment: str = "random"
+    # mask moves that strand a loaded AGV (its target unreachable): our extension of the paper
+    mask_stranding: bool = True
 
 
 @dataclass

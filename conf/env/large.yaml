@@ -7,3 +7,5 @@ num_actions: 5
 goal_reward: 1.0
 collision_reward: -1.0
 station_assignment: random
+# mask moves that strand a loaded AGV (our extension of the paper's rules)
+mask_stranding: true

@@ -213,6 +213,57 @@ class WarehouseLayout:
             visited |= frontier
         return dist
 
+    def loaded_reach(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Which targets a loaded AGV can still reach, as a compact layout-derived table.
+
+        A loaded AGV only enters aisle cells and its own target, so from an aisle cell it can
+        reach target ``t`` iff its aisle component touches ``t`` (contains it or a neighbour of
+        it). Equivalent to ``distance_fields(loaded=True)[t, r, c] < 2**30`` for aisle cells, in
+        ``O(cells x components)`` memory instead of ``O(cells**2)``.
+
+        Returns:
+            ``(component, reach)``: ``component`` int64 ``[H, W]``, the aisle component of each
+            aisle cell (``0..K-1``) and ``K`` for every other cell; ``reach`` bool
+            ``[H*W, K + 1]``, ``reach[t, k]``: target cell ``t = row * W + col`` is reachable
+            from component ``k`` (column ``K`` is all True: non-aisle cells are only entered
+            when they are the target).
+
+        Examples:
+            >>> layout = WarehouseLayout.paper()
+            >>> component, reach = layout.loaded_reach()
+            >>> station = 15 * 16 + 3
+            >>> bool(reach[station, component[15, 10]])  # a pocket closed by stations
+            False
+            >>> bool(reach[station, component[15, 4]])  # the pocket next to this station
+            True
+        """
+        return self._cached("loaded_reach", self._compute_loaded_reach)
+
+    def _compute_loaded_reach(self) -> tuple[torch.Tensor, torch.Tensor]:
+        height, width = self.shape
+        aisle = self.grid == AISLE
+        label = _component_labels(aisle)  # smallest flat index per component, else unreachable
+        ids, component = torch.unique(label[aisle], return_inverse=True)
+        k = int(ids.numel())
+        comp = torch.full((height, width), k, dtype=torch.int64)
+        comp[aisle] = component
+        # labels of each cell and its 4 neighbours -> component ids (k for none)
+        pad = torch.nn.functional.pad(comp, (1, 1, 1, 1), value=k)
+        near = torch.stack(
+            [
+                pad[1:-1, 1:-1],
+                pad[:-2, 1:-1],
+                pad[2:, 1:-1],
+                pad[1:-1, :-2],
+                pad[1:-1, 2:],
+            ],
+            dim=-1,
+        ).reshape(height * width, 5)
+        reach = torch.zeros(height * width, k + 1, dtype=torch.bool)
+        reach.scatter_(1, near, True)
+        reach[:, k] = True
+        return comp, reach
+
     def distance(self, source: tuple[int, int], target: tuple[int, int], loaded: bool) -> int:
         """Moves from ``source`` to ``target`` (``2**30`` if unreachable)."""
         width = self.shape[1]

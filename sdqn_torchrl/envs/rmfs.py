@@ -86,8 +86,18 @@ class RMFSEnv(EnvBase):
     ``("agents", "loaded")``, ``"collision"``, ``"goal_reached"`` bool ``[*B, A, 1]``;
     ``("agents", "phase")`` int64 ``[*B, A, 1]`` (0 to pod, 1 to station, 2 return, 3 idle);
     ``("agents", "action_mask")`` bool ``[*B, A, 5]`` (moves that hit no wall, edge, forbidden
-    cell or currently occupied cell; "stay" always allowed); ``"pod_map"`` bool ``[*B, H, W]``
+    cell or currently occupied cell, and, with ``mask_stranding``, no move that strands a loaded
+    AGV; "stay" always allowed); ``"pod_map"`` bool ``[*B, H, W]``
     (pods standing on their spots); ``"pods_returned"``, ``"job_steps"`` int64 ``[*B, 1]``.
+    **Stranding (our extension of the paper's rules).** From a picking station a loaded AGV can
+    step into a pocket closed by stations it may not enter (``paper``: ``(15, 4)``, ``(15, 10)``,
+    ...); its target is then unreachable for good and no policy can finish the job. With
+    ``mask_stranding=True`` (default) such moves are masked in ``("agents", "action_mask")``: a
+    loaded AGV's move is masked when its target cannot be reached from the entered cell under the
+    loaded movement rules (table: :meth:`WarehouseLayout.loaded_reach`). The physics is the
+    paper's: a chosen masked move is still executed; a
+    :class:`~sdqn_torchrl.transforms.SafetyFilter` turns masked moves into its fallback.
+
     The returned tensors are the env's state itself (no copies; the env never modifies them in
     place after returning them): modify them out of place only.
 
@@ -103,6 +113,8 @@ class RMFSEnv(EnvBase):
         collision_reward: reward for a blocked move (the paper's ``R_fail``).
         station_assignment: ``"random"`` (default: the task's station is drawn uniformly) or
             ``"nearest"`` (the station closest to the pod by loaded path length).
+        mask_stranding: mask the moves after which a loaded AGV's target is unreachable (see
+            "Stranding" above); ``False``: the mask has only the paper's static rules.
         seed: seed of the env's own ``torch.Generator`` (job orders, stations). ``None`` draws it
             from torch's global RNG, so ``torch.manual_seed`` makes runs reproducible.
 
@@ -130,6 +142,7 @@ class RMFSEnv(EnvBase):
         collision_reward: float = -1.0,
         station_assignment: str = "random",
         seed: int | None = None,
+        mask_stranding: bool = True,
     ) -> None:
         if isinstance(batch_size, int):
             batch_size = [batch_size]
@@ -155,6 +168,7 @@ class RMFSEnv(EnvBase):
         self.goal_reward = float(goal_reward)
         self.collision_reward = float(collision_reward)
         self.station_assignment = station_assignment
+        self.mask_stranding = bool(mask_stranding)
         self._num_envs = int(batch_size.numel())  # 1 for an unbatched env
         self._agents_batch = torch.Size((*batch_size, num_agvs))
 
@@ -202,6 +216,17 @@ class RMFSEnv(EnvBase):
         self._passable = torch.cat([(padded == AISLE) | (padded == POD), padded == AISLE]).to(dev)
         self._pad_weights = torch.tensor([self._pad_width, 1], dtype=torch.int64, device=dev)
         self._offsets = (self._deltas * self._pad_weights).sum(-1)
+        # stranding: aisle component of every padded cell (K elsewhere) and, per padded target
+        # cell, the components it can be reached from loaded (flat [pad_cells * (K + 1)])
+        component, reach = self.layout.loaded_reach()
+        k = reach.shape[1]
+        comp_pad = torch.full((height + 2, width + 2), k - 1, dtype=torch.int64)
+        comp_pad[1:-1, 1:-1] = component
+        reach_pad = torch.ones(height + 2, width + 2, k, dtype=torch.bool)
+        reach_pad[1:-1, 1:-1] = reach.view(height, width, k)
+        self._strand_width = k
+        self._strand_component = comp_pad.flatten().to(dev)
+        self._strand_reach = reach_pad.flatten().to(dev)
 
     def _padded_cell(self, cells: torch.Tensor) -> torch.Tensor:
         """``[..., 2]`` (row, col) -> ``[...]`` flat index in the wall-padded grid."""
@@ -388,6 +413,14 @@ class RMFSEnv(EnvBase):
         occupied = torch.zeros(k, cells, dtype=torch.bool, device=self.device)
         occupied.scatter_(1, cell, True)
         taken = occupied.gather(1, neighbour.flatten(1)).view_as(ok)
+        if self.mask_stranding:
+            # a loaded AGV's move is refused when the entered cell's aisle component cannot
+            # reach its target (non-aisle cells map to an always-True column)
+            reach = self._strand_reach.take(
+                target_cell.unsqueeze(-1) * self._strand_width
+                + self._strand_component.take(neighbour)
+            )
+            taken = taken | (loaded.unsqueeze(-1) & ~reach)
         mask = ok > taken  # ok and not taken
         mask[..., STAY] = True
         return ok, mask

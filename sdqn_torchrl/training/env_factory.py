@@ -66,6 +66,7 @@ def make_env(
         goal_reward=cfg.env.goal_reward,
         collision_reward=cfg.env.collision_reward,
         station_assignment=cfg.env.station_assignment,
+        mask_stranding=cfg.env.mask_stranding,
         seed=seed,
     )
     transforms = []
