@@ -144,7 +144,11 @@ class EvalConfig:
 
     every_frames: int = 20_000
     jobs: int = 5  # fresh jobs (parallel warehouses)
+    # A job stops at whichever cap comes first: max_steps env steps, or max_agent_actions
+    # actions summed over the AGVs that have a task (the paper's action length; its unfinished
+    # 8-AGV run stops at ~18,000 of them, whatever the fleet size). null: no agent-action cap.
     max_steps: int = 8_000
+    max_agent_actions: int | None = 18_000
     seed: int = 12_345
     safety_filter: bool = False
     # what replaces a colliding move: "stay" (the paper) or "best_safe" (best safe action)

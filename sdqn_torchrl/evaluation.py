@@ -27,9 +27,14 @@ class JobMetrics:
     Attributes:
         completion_degree: pods returned / pods in the job (the paper's metric), in [0, 1].
         finished: the job was completed.
-        action_length: agent-steps taken by AGVs that had a task, until the job finished (the
-            paper's "action length"; for one AGV it equals ``makespan``). ``nan`` if unfinished.
+        action_length: the paper's "action length": the sum over AGVs of the actions (waits
+            included) each AGV took while it had a task (phase not idle), until the job finished.
+            For one AGV it equals ``makespan``; for a fleet it is about ``A`` times larger.
+            ``nan`` if unfinished.
         makespan: env steps until the job finished (``nan`` if unfinished).
+        moves: executed moves (cell changes) of all AGVs until the job finished, i.e. the
+            non-"stay" actions that were not blocked (blocked ones are ``collisions``);
+            ``nan`` if unfinished. ``action_length - moves`` is the waiting of busy AGVs.
         collisions: blocked moves over the evaluation.
         safety_overrides: actions replaced by a safety filter (0 without one).
         stuck: the run was stopped early because the policy repeated a state within a leg
@@ -38,6 +43,10 @@ class JobMetrics:
         legs_completed: leg targets reached (pod picked up, delivered to a station, returned:
             three legs per pod), summed over AGVs. A partial-progress signal: completion degree
             stays at 0 until a whole pod cycle works, legs show a policy that gets part of it.
+        agent_actions: the running ``action_length`` count of every job, finished or not: the
+            quantity ``max_agent_actions`` caps (the paper's unfinished 8-AGV run stops at about
+            18,000 of them).
+        capped: the job was stopped by ``max_agent_actions`` before it finished.
     """
 
     completion_degree: list[float]
@@ -49,22 +58,31 @@ class JobMetrics:
     stuck: list[bool]
     steps: list[int]
     legs_completed: list[int] = field(default_factory=list)
+    moves: list[float] = field(default_factory=list)
+    agent_actions: list[int] = field(default_factory=list)
+    capped: list[bool] = field(default_factory=list)
 
     def summary(self) -> dict[str, float]:
-        """Means over jobs; action length and makespan over finished jobs only (nan if none)."""
-        done = [a for a, f in zip(self.action_length, self.finished) if f]
-        span = [m for m, f in zip(self.makespan, self.finished) if f]
+        """Means over jobs; action length, makespan and moves over finished jobs (nan if none)."""
+
+        def finished_mean(values: list[float]) -> float:
+            done = [v for v, f in zip(values, self.finished) if f]
+            return sum(done) / len(done) if done else math.nan
+
         n = len(self.completion_degree)
         return {
             "jobs": n,
             "completion_degree": sum(self.completion_degree) / n,
             "finished_fraction": sum(self.finished) / n,
-            "action_length": sum(done) / len(done) if done else math.nan,
-            "makespan": sum(span) / len(span) if span else math.nan,
+            "action_length": finished_mean(self.action_length),
+            "makespan": finished_mean(self.makespan),
+            "moves": finished_mean(self.moves) if self.moves else math.nan,
             "collisions": sum(self.collisions) / n,
             "safety_overrides": sum(self.safety_overrides) / n,
             "stuck_fraction": sum(self.stuck) / n,
             "legs_completed": sum(self.legs_completed) / n if self.legs_completed else math.nan,
+            "agent_actions": sum(self.agent_actions) / n if self.agent_actions else math.nan,
+            "capped_fraction": sum(self.capped) / n if self.capped else math.nan,
         }
 
     def to_dict(self) -> dict:
@@ -91,6 +109,7 @@ def evaluate_policy(
     stall_steps: int | None = None,
     seed: int | None = None,
     progress: bool = False,
+    max_agent_actions: int | None = None,
 ) -> JobMetrics:
     """Run ``policy`` on one fresh job per environment of ``env`` until every job ends.
 
@@ -102,6 +121,12 @@ def evaluate_policy(
     two goal events of that warehouse); independently, ``stall_steps`` steps without any goal
     event stop it (default: ``20 * H * W``).
 
+    Two caps bound a job, as in the paper (whose unfinished 8-AGV run stops at about 18,000
+    AGV actions, ~2,250 env steps): ``max_steps`` env steps, and ``max_agent_actions`` actions
+    summed over the AGVs that have a task (the running ``action_length``). A job is stopped
+    after the first step at which that sum reaches ``max_agent_actions`` (it may pass it by
+    fewer than ``A`` actions: all AGVs act in one step).
+
     Args:
         env: an :class:`~sdqn_torchrl.envs.RMFSEnv`, possibly inside a ``TransformedEnv``.
         policy: a module writing ``("agents", "action")``; run in deterministic
@@ -111,6 +136,8 @@ def evaluate_policy(
         stall_steps: steps without progress after which a job is stopped.
         seed: reseeds the env before the reset (fresh, reproducible jobs).
         progress: show a tqdm bar.
+        max_agent_actions: cap on the summed actions of busy AGVs per job (``None``: no cap;
+            the training configs' ``eval.max_agent_actions`` defaults to 18,000).
 
     Returns:
         :class:`JobMetrics`.
@@ -130,6 +157,11 @@ def evaluate_policy(
     num_pods = layout.num_pods
     max_steps = int(max_steps if max_steps is not None else base.max_steps)
     stall_steps = int(stall_steps if stall_steps is not None else 20 * cells)
+    if max_agent_actions is not None and max_agent_actions < 1:
+        raise ValueError(
+            f"max_agent_actions must be a positive number of agent actions or None (no cap), "
+            f"got {max_agent_actions}"
+        )
     window = 5 * cells + 1  # one AGV has at most 5 * cells (position, last position) states
 
     if seed is not None:
@@ -149,6 +181,8 @@ def evaluate_policy(
     overrides = torch.zeros(n, dtype=torch.int64, device=dev)
     steps = torch.zeros(n, dtype=torch.int64, device=dev)
     legs = torch.zeros(n, dtype=torch.int64, device=dev)
+    moves = torch.zeros(n, dtype=torch.int64, device=dev)
+    capped = torch.zeros(n, dtype=torch.bool, device=dev)
     since_goal = torch.zeros(n, dtype=torch.int64, device=dev)
     returned = flat(td.get("pods_returned"))[:, 0].clone()
     history = torch.full((n, window), -1, dtype=torch.int64, device=dev)
@@ -163,6 +197,7 @@ def evaluate_policy(
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in iterator:
             busy = flat(td.get(("agents", "phase"))) != 3  # [n, A]
+            before = td.get(("agents", "position"))
             td = policy(td)
             td = env.step(td)
             nxt = td.get("next")
@@ -172,6 +207,8 @@ def evaluate_policy(
             coll = flat(nxt.get(("agents", "collision"))).sum(-1)
             collisions += torch.where(active, coll, 0)
             action_length += torch.where(active, busy.sum(-1), 0)
+            moved = (nxt.get(("agents", "position")) != before).any(-1)
+            moves += torch.where(active, flat(moved).sum(-1), 0)
             steps += active.long()
             if has_overrides:
                 overrides = torch.where(active, flat(nxt.get("safety_overrides"))[:, 0], overrides)
@@ -197,7 +234,9 @@ def evaluate_policy(
                 repeat = torch.zeros_like(active)
             newly_stuck = active & ~just_finished & (repeat | (since_goal >= stall_steps))
             stuck |= newly_stuck
-            active = active & ~just_finished & ~ended & ~newly_stuck
+            if max_agent_actions is not None:
+                capped |= active & ~just_finished & (action_length >= max_agent_actions)
+            active = active & ~just_finished & ~ended & ~newly_stuck & ~capped
             if not bool(active.any()):
                 break
             td = step_mdp(td, exclude_action=True)
@@ -213,4 +252,7 @@ def evaluate_policy(
         stuck=stuck.tolist(),
         steps=steps.tolist(),
         legs_completed=legs.tolist(),
+        moves=[float(m) if f else nan for m, f in zip(moves.tolist(), finished)],
+        agent_actions=action_length.tolist(),
+        capped=capped.tolist(),
     )

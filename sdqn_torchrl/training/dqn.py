@@ -411,7 +411,9 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
 
     def evaluate() -> dict:
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            metrics = evaluate_policy(eval_env, actor, seed=cfg.eval.seed)
+            metrics = evaluate_policy(
+                eval_env, actor, seed=cfg.eval.seed, max_agent_actions=cfg.eval.max_agent_actions
+            )
         row = {
             "frames": run_state["frames"],
             "updates": run_state["updates"],

@@ -309,7 +309,9 @@ def train_policy_gradient(
     def evaluate() -> dict:
         # the greedy policy: the mode (argmax of the logits) of the Categorical
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            metrics = evaluate_policy(eval_env, actor, seed=cfg.eval.seed)
+            metrics = evaluate_policy(
+                eval_env, actor, seed=cfg.eval.seed, max_agent_actions=cfg.eval.max_agent_actions
+            )
         row = {
             "frames": run_state["frames"],
             "updates": run_state["updates"],

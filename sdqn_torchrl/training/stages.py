@@ -301,7 +301,13 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
         else:
             raise ValueError(f"policy must be 'ann', 'student' or 'snn', got {name!r}")
         env = make_eval_env(cfg, safety_filter=safety)
-        metrics = evaluate_policy(env, policy, seed=cfg.eval.seed, progress=cfg.progress)
+        metrics = evaluate_policy(
+            env,
+            policy,
+            seed=cfg.eval.seed,
+            progress=cfg.progress,
+            max_agent_actions=cfg.eval.max_agent_actions,
+        )
         results[name] = {
             "safety_filter": safety,
             **metrics.summary(),
