@@ -73,3 +73,72 @@ def test_distance_fields_respect_movement_rules():
     assert layout.distance((1, 1), (2, 2), loaded=True) > 2
     # a picking station is only enterable as a target
     assert layout.distance((14, 3), (15, 3), loaded=True) == 1
+
+
+def test_large_layout_hosts_64_agvs():
+    layout = WarehouseLayout.named("large")
+    assert len(layout.start_cells) >= 64
+    layout.validate(num_agvs=64)
+
+
+@pytest.mark.parametrize(
+    "blocks, shape, aisle, pods, size",
+    [
+        ((5, 5), (2, 2), 1, 100, (16, 16)),
+        ((3, 4), (2, 4), 2, 96, (14, 26)),
+        ((21, 21), (2, 2), 1, 1764, (64, 64)),
+    ],
+)
+def test_grid_generator_sizes_and_counts(blocks, shape, aisle, pods, size):
+    layout = WarehouseLayout.grid(*blocks, block_shape=shape, aisle_width=aisle, start_cells=4)
+    assert layout.shape == size
+    assert layout.num_pods == pods
+    assert layout.num_stations == blocks[1] - 1  # one per interior column aisle
+    # every pod spot touches an aisle (loaded AGVs can leave it) and the text round-trips
+    again = WarehouseLayout.from_ascii(layout.to_ascii())
+    assert torch.equal(again.grid, layout.grid) and again.start_cells == layout.start_cells
+
+
+def test_grid_5x5_is_the_paper_map():
+    layout = WarehouseLayout.grid(5, 5)
+    paper = WarehouseLayout.paper()
+    assert torch.equal(layout.grid, paper.grid) and layout.start_cells == paper.start_cells
+
+
+def test_grid_explicit_stations_and_starts():
+    layout = WarehouseLayout.grid(2, 3, stations=[(6, 0), (6, 9)], start_cells=[(3, 2), (0, 1)])
+    assert layout.station_cells.tolist() == [[6, 0], [6, 9]]
+    assert layout.start_cells == ((0, 1), (3, 2))  # reading order, as '@' in a text map
+    assert WarehouseLayout.grid(4, 9, stations=3).station_cells[:, 1].tolist() == [6, 15, 21]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"block_rows": 0}, "block_rows must be a positive integer"),
+        ({"block_shape": (2, 0)}, "block_shape must be two positive integers"),
+        ({"aisle_width": 0}, "aisle_width must be a positive integer"),
+        ({"stations": 9}, "9 stations requested but the bottom aisle has 4"),
+        ({"stations": [(1, 1)]}, r"station \(1, 1\) is not an aisle cell"),
+        ({"start_cells": 99}, "99 start cells requested but the map has 50"),
+        ({"start_cells": [(1, 1)]}, r"start cell \(1, 1\) is not an aisle cell"),
+        ({"block_shape": (3, 3)}, "no loaded route"),  # the middle spot has no aisle neighbour
+    ],
+)
+def test_grid_bad_parameters_name_the_problem(kwargs, match):
+    args = {"block_rows": 5, "block_cols": 5, **kwargs}
+    with pytest.raises(LayoutError, match=match):
+        WarehouseLayout.grid(**args)
+
+
+def test_grid_64x64_with_128_agvs_runs_an_env_step():
+    from sdqn_torchrl.envs import RMFSEnv
+
+    layout = WarehouseLayout.grid(21, 21, stations=12, start_cells=128)
+    env = RMFSEnv(layout, num_agvs=128, batch_size=[2], seed=0)
+    td = env.reset()
+    td["agents", "action"] = torch.full((2, 128), 2)  # everyone down (under the pods)
+    out = env.step(td)["next"]
+    assert out["agents", "position"].shape == (2, 128, 2)
+    assert not bool(out["agents", "collision"].any())  # distinct cells below distinct starts
+    assert (out["agents", "position"][..., 0] == td["agents", "position"][..., 0] + 1).all()
