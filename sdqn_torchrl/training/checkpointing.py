@@ -1,13 +1,42 @@
-"""Resume helpers: find a run's checkpoint and refuse one that does not match the network."""
+"""Resume helpers: verified checkpoints, find a run's last complete one, refuse a mismatch.
+
+torchrl's :class:`~torchrl.checkpoint.Checkpoint` publishes a checkpoint by renaming a staging
+directory, so a killed save never leaves a half-written ``checkpoint-<step>`` behind. It records
+no sizes or checksums though, and its memory-mapped tensor loader re-extends a truncated file
+with zeros: a damaged checkpoint would load silently (and be modified on disk).
+:class:`VerifiedCheckpoint` adds an integrity file (``sdqn_integrity.json``: size and SHA-256 of
+every file) written last, fsyncs the tree, and only then publishes it; :func:`verify_checkpoint`
+checks it with read-only file access before torchrl opens anything, and :func:`resolve_resume`
+falls back to the newest checkpoint that verifies.
+
+>>> import tempfile, torch
+>>> from pathlib import Path
+>>> d = Path(tempfile.mkdtemp())
+>>> path = VerifiedCheckpoint(model=torch.nn.Linear(2, 1)).save(d / "checkpoint-000000000001")
+>>> verify_checkpoint(path)
+[]
+"""
 
 from __future__ import annotations
 
+import logging
+import os
+import re
+import shutil
+import signal
+import uuid
 from pathlib import Path
+from typing import Any
 
 from torchrl.checkpoint import Checkpoint, resolve_checkpoint_path
 
+from sdqn_torchrl._io import atomic_write_json, fsync_dir, fsync_tree, tree_digest, verify_tree
+
 __all__ = [
     "CheckpointMismatchError",
+    "INTEGRITY_FILE",
+    "VerifiedCheckpoint",
+    "verify_checkpoint",
     "resolve_resume",
     "check_architecture",
     "load_policy_weights",
@@ -15,17 +44,155 @@ __all__ = [
 ]
 
 
+log = logging.getLogger(__name__)
+
+#: written inside each checkpoint after every other file: ``{"files": {rel: {size, sha256}}}``
+INTEGRITY_FILE = "sdqn_integrity.json"
+#: test hook: ``SDQN_FAULT_KILL_IN_SAVE=N`` SIGKILLs the process during its N-th checkpoint save
+#: (after the payload is written, before the integrity file and the publishing rename)
+FAULT_ENV = "SDQN_FAULT_KILL_IN_SAVE"
+_ROTATED = re.compile(r"^checkpoint-(\d+)(\.torchrl)?$")
+
+
 class CheckpointMismatchError(RuntimeError):
     """A checkpoint that cannot be loaded into this run; the message says what differs."""
 
 
-def resolve_resume(path: str | Path) -> Path:
-    """A checkpoint from a run directory, its ``checkpoints/`` folder, or a checkpoint path."""
+class VerifiedCheckpoint(Checkpoint):
+    """A :class:`~torchrl.checkpoint.Checkpoint` whose saves carry sizes and checksums.
+
+    ``save(path)`` lets torchrl write the checkpoint under a hidden temporary name, records
+    every file's size and SHA-256 in :data:`INTEGRITY_FILE` (atomically, last), fsyncs the
+    tree and renames it to ``path``. A process killed at any point leaves either the previous
+    checkpoint or the new complete one under ``path`` (plus a hidden temporary, removed on
+    the next resume). Only the directory format is supported.
+    """
+
+    _saves = 0
+
+    def save(self, path: str | Path, **kwargs: Any) -> Path:  # noqa: D102 (see class)
+        if kwargs.get("format", self.format) != "directory":
+            raise ValueError("VerifiedCheckpoint supports format='directory' only")
+        destination = self._local_path(path)
+        partial = destination.parent / f".{destination.name}.partial-{uuid.uuid4().hex[:12]}"
+        try:
+            super().save(partial, **kwargs)
+            VerifiedCheckpoint._saves += 1
+            _maybe_fault(VerifiedCheckpoint._saves)
+            files = tree_digest(partial)
+            atomic_write_json(partial / INTEGRITY_FILE, {"version": 1, "files": files})
+            fsync_tree(partial)
+            self._publish_path(partial, destination)
+            fsync_dir(destination.parent)
+        finally:
+            if partial.exists():
+                shutil.rmtree(partial, ignore_errors=True)
+        return destination
+
+
+def _maybe_fault(count: int) -> None:
+    target = os.environ.get(FAULT_ENV)
+    if target and int(target) == count:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def verify_checkpoint(path: str | Path) -> list[str] | None:
+    """Check a checkpoint against its integrity file without writing anything.
+
+    Returns:
+        ``[]`` when every recorded file has its recorded size and checksum, one line per
+        problem otherwise, and ``None`` for a checkpoint written before integrity files
+        existed (only torchrl's manifest and file inventory can be checked then: problems
+        found there are still returned).
+    """
+    import json
+
+    path = Path(path)
+    try:
+        manifest = Checkpoint.manifest(path)
+    except Exception as err:
+        return [f"manifest.json unreadable ({err})"]
+    if path.is_file():  # a torchrl archive: zip CRCs guard it, no integrity file
+        return None
+    integrity = path / INTEGRITY_FILE
+    if not integrity.is_file():
+        missing = [
+            f"{record['path']}/{rel}: missing"
+            for record in manifest["components"].values()
+            for rel in record["files"]
+            if not (path / record["path"] / rel).is_file()
+        ]
+        return missing or None
+    try:
+        files = json.loads(integrity.read_text())["files"]
+    except Exception as err:
+        return [f"{INTEGRITY_FILE} unreadable ({err})"]
+    return verify_tree(path, files)
+
+
+def _rotated(directory: Path) -> list[tuple[int, Path]]:
+    found = []
+    for child in directory.iterdir():
+        match = _ROTATED.match(child.name)
+        if match:
+            found.append((int(match.group(1)), child))
+    return sorted(found)
+
+
+def _clean_partial_saves(directory: Path) -> None:
+    # hidden temporaries of saves that were killed (ours and torchrl's staging folders)
+    for child in directory.glob(".checkpoint-*"):
+        if any(tag in child.name for tag in (".partial-", ".stage-", ".backup-", ".delete-")):
+            shutil.rmtree(child, ignore_errors=True)
+
+
+def resolve_resume(path: str | Path, quarantine: bool = False) -> Path:
+    """The newest complete checkpoint of a run directory, its ``checkpoints/`` folder, or a path.
+
+    A rotation folder's checkpoints are verified newest first (:func:`verify_checkpoint`); a
+    damaged one is reported with a warning and skipped (moved aside to
+    ``corrupt-checkpoint-<step>``, its bytes untouched, when ``quarantine``), so a run resumes
+    from the last checkpoint that was written completely. An explicitly named checkpoint that
+    fails verification raises.
+    """
     path = Path(path)
     if not path.exists():
         raise CheckpointMismatchError(f"resume={str(path)!r} does not exist")
     if (path / "checkpoints").is_dir():
         path = path / "checkpoints"
+    if path.is_dir() and not (path / "manifest.json").exists():
+        rotated = _rotated(path)
+        skipped = []
+        for _step, candidate in reversed(rotated):
+            problems = verify_checkpoint(candidate)
+            if not problems:
+                if problems is None:
+                    log.warning(
+                        "checkpoint %s has no %s (written by an older version): not verified",
+                        candidate,
+                        INTEGRITY_FILE,
+                    )
+                if skipped:
+                    log.warning("resuming from %s, the newest complete checkpoint", candidate)
+                return candidate
+            message = f"checkpoint {str(candidate)!r} is damaged: {'; '.join(problems)}"
+            if quarantine:
+                aside = candidate.with_name(f"corrupt-{candidate.name}")
+                os.replace(candidate, aside)
+                message += f" (moved aside to {aside.name})"
+            log.warning("%s; trying the previous checkpoint", message)
+            skipped.append(message)
+        if skipped:
+            raise CheckpointMismatchError(
+                f"no complete checkpoint under {str(path)!r}: {' | '.join(skipped)}"
+            )
+    elif path.is_dir():
+        problems = verify_checkpoint(path)
+        if problems:
+            raise CheckpointMismatchError(
+                f"checkpoint {str(path)!r} is damaged: {'; '.join(problems)}. Pass the run "
+                f"directory instead to resume from the newest complete checkpoint."
+            )
     try:
         return resolve_checkpoint_path(path)
     except Exception as err:  # torchrl raises various errors on empty / foreign folders
@@ -92,12 +259,11 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
     Resolves ``cfg.resume`` (run directory, ``checkpoints/`` or one checkpoint), refuses a
     checkpoint of another architecture, restores every component and writes ``config.json``.
     """
-    import json
-
     from torchrl.checkpoint import RunCheckpointer
 
-    resume_path = resolve_resume(cfg.resume) if cfg.resume else None
+    resume_path = resolve_resume(cfg.resume, quarantine=True) if cfg.resume else None
     if resume_path is not None:
+        _clean_partial_saves(resume_path.parent)
         check_architecture(resume_path, architecture)
     checkpointer = RunCheckpointer(
         checkpoint,
@@ -107,5 +273,5 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
     )
     checkpointer.restore()
     config = checkpoint.components.get("config", {})
-    (Path(run_dir) / "config.json").write_text(json.dumps(config, indent=2, default=str))
+    atomic_write_json(Path(run_dir) / "config.json", config, default=str)
     return checkpointer

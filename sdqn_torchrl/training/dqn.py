@@ -16,7 +16,6 @@ DDQN fine-tuning a DQfD large-margin loss keeps the expert's action on top.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import time
 from collections.abc import Callable
@@ -28,7 +27,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.checkpoint import Checkpoint, GlobalRNGState, StopOnSignal
+from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.collectors import Collector
 from torchrl.data import (
     Categorical,
@@ -40,9 +39,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
+from sdqn_torchrl._io import atomic_savefig, atomic_torch_save, atomic_write, atomic_write_json
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import DuelingQNet, PaperQNet, ShortestPathPolicy
-from sdqn_torchrl.training.checkpointing import start_run_checkpointer
+from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
 from sdqn_torchrl.training.run_logger import RunLogger
 
@@ -256,7 +256,7 @@ def _plot_curve(rows: list[dict], path: Path) -> None:
     ax[1].set_ylabel("action length (finished jobs)")
     fig.suptitle("greedy evaluation on fresh jobs")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -394,7 +394,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         "phase": "bc" if algo.guided and algo.bc_updates else "rl",
     }
     architecture = net.architecture()
-    checkpoint = Checkpoint(
+    checkpoint = VerifiedCheckpoint(
         model=net,
         loss=loss_module,
         optimizer=optimizer,
@@ -518,7 +518,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         bar.close()
     logger.close()
     _plot_curve(run_state["eval_rows"], run_dir / "learning_curve.png")
-    torch.save(
+    atomic_torch_save(
         {"state_dict": net.state_dict(), "architecture": architecture}, run_dir / "policy.pt"
     )
     final = dict(run_state["eval_rows"][-1]) if run_state["eval_rows"] else {}
@@ -532,7 +532,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             "run_dir": str(run_dir),
         }
     )
-    (run_dir / "summary.json").write_text(json.dumps(final, indent=2))
+    atomic_write_json(run_dir / "summary.json", final)
     return final
 
 
@@ -554,7 +554,7 @@ def record_evaluation(
     key = (row["completion_degree"], -length if length == length else -math.inf)
     if not run_state.get("best") or key > tuple(run_state["best"]):
         run_state["best"] = list(key)
-        torch.save(
+        atomic_torch_save(
             {"state_dict": net.state_dict(), "architecture": architecture, "eval": row},
             run_dir / "policy_best.pt",
         )
@@ -569,7 +569,7 @@ def record_evaluation(
 
 
 def _write_eval(run_dir: Path, rows: list[dict]) -> None:
-    with (run_dir / "eval.csv").open("w", newline="") as f:
+    with atomic_write(run_dir / "eval.csv", newline="") as f:
         # Union of the rows' keys (a run resumed by a newer version may log more columns), in
         # the newest row's order: rows restored from a checkpoint may come back key-sorted.
         fields = list(dict.fromkeys(k for row in reversed(rows) for k in row))

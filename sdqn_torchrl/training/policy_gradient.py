@@ -16,7 +16,6 @@ phase 3, are dropped, as in DQN) and :class:`~torchrl.objectives.ClipPPOLoss` is
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -28,7 +27,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torch.distributions import Categorical
-from torchrl.checkpoint import Checkpoint, GlobalRNGState, StopOnSignal
+from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
@@ -37,9 +36,10 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, LossModule
 from torchrl.objectives.value import GAE
 
+from sdqn_torchrl._io import atomic_torch_save, atomic_write_json
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
-from sdqn_torchrl.training.checkpointing import start_run_checkpointer
+from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
 from sdqn_torchrl.training.dqn import _config_dict, _plot_curve, record_evaluation
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
 from sdqn_torchrl.training.run_logger import RunLogger
@@ -293,7 +293,7 @@ def train_policy_gradient(
         "algo": str(algo.name),
         "critic": value_net.architecture()["class"],
     }
-    checkpoint = Checkpoint(
+    checkpoint = VerifiedCheckpoint(
         model=actor_net,
         critic=value_net,
         loss=loss_module,
@@ -419,7 +419,7 @@ def train_policy_gradient(
         bar.close()
     logger.close()
     _plot_curve(run_state["eval_rows"], run_dir / "learning_curve.png")
-    torch.save(
+    atomic_torch_save(
         {"state_dict": actor_net.state_dict(), "architecture": policy_architecture},
         run_dir / "policy.pt",
     )
@@ -435,5 +435,5 @@ def train_policy_gradient(
             "run_dir": str(run_dir),
         }
     )
-    (run_dir / "summary.json").write_text(json.dumps(final, indent=2))
+    atomic_write_json(run_dir / "summary.json", final)
     return final
