@@ -78,6 +78,10 @@ class EncoderConfig:
         default_factory=lambda: ["position", "last_position", "target", "loaded", "others"]
     )
     pod_map: bool = False  # extra plane with the pods on their spots (off in the paper)
+    # fleet planes (off in the paper; BinaryMapEncoder.FLEET_CHANNELS), appended after pod_map
+    others_loaded: bool = False  # cells of the other loaded AGVs
+    others_targets: bool = False  # targets of the other busy AGVs
+    higher_priority: bool = False  # other busy AGVs with more steps since their last goal
 
 
 @dataclass
@@ -129,6 +133,12 @@ class AlgoConfig:
     margin_weight: float = 0.0  # DQfD large-margin loss on expert samples (0: off)
     margin: float = 0.8
     demo_batch_fraction: float = 0.25  # share of each batch drawn from the expert buffer
+    # who labels the visited states (training/guided.py TEACHERS): "shortest_path" | "pibt"
+    teacher: str = "shortest_path"
+    # the shield the DAgger rollouts execute through: "none" | "stay" | "best_safe" | "pibt"
+    dagger_shield: str = "none"
+    dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
+    bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
     # policy-gradient baselines (ppo, a2c)
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.01

@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StopOnSignal
 from torchrl.collectors import Collector
@@ -41,9 +41,16 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from sdqn_torchrl.evaluation import evaluate_policy
-from sdqn_torchrl.modules import DuelingQNet, PaperQNet, ShortestPathPolicy
+from sdqn_torchrl.modules import DuelingQNet, PaperQNet
 from sdqn_torchrl.training.checkpointing import start_run_checkpointer
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
+from sdqn_torchrl.training.guided import (
+    ExpertLabeller,
+    agents_to_samples,
+    behaviour_cloning_step,
+    dagger_pretrain,
+    margin_loss,
+)
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = [
@@ -61,6 +68,7 @@ __all__ = [
 ]
 
 OBS = ("agents", "observation")
+_GUIDED_STATS = ("dagger_exact", "dagger_set", "dagger_stay_rate", "teacher_stay_rate")
 
 
 def seed_everything(seed: int) -> None:
@@ -106,120 +114,6 @@ def make_qvalue_actor(net: nn.Module, num_actions: int, multi_agent: bool = True
             chosen_action_value_key=("agents", "chosen_action_value"),
         )
     return QValueActor(net, in_keys=["observation"], spec=spec, action_space="categorical")
-
-
-class ExpertLabeller(TensorDictModule):
-    """Writes the planner's action ``("agents", "expert_action")`` and the set of all shortest
-    moves ``("agents", "expert_moves")`` (bool ``[..., 5]``; "stay" only when no move helps).
-
-    Placed after the acting policy in the collector, it leaves the executed action alone: every
-    stored transition then carries the expert's choice in its own state (DAgger-style labels).
-    Imitation losses use the set: any shortest move is right, so the network need not learn the
-    planner's arbitrary tie-breaking.
-    """
-
-    def __init__(self, layout, seed: int = 0, device: str | torch.device = "cpu") -> None:
-        planner = ShortestPathPolicy(
-            layout, detour_prob=0.0, seed=seed, device=device, out_key=("agents", "expert_action")
-        )
-        super().__init__(
-            planner, in_keys=list(planner.in_keys), out_keys=[("agents", "expert_action")]
-        )
-        self.planner = planner
-
-    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
-        action = tensordict.get(("agents", "action"), None)
-        self.planner(tensordict)
-        if action is not None:  # the planner wrote its own key only; keep the executed action
-            tensordict.set(("agents", "action"), action)
-        moves = self.planner.shortest_moves(tensordict)
-        stay = ~moves.any(-1, keepdim=True)
-        tensordict.set(("agents", "expert_moves"), torch.cat([moves, stay], dim=-1))
-        return tensordict
-
-
-def agents_to_samples(batch: TensorDictBase, with_expert: bool = False) -> TensorDict:
-    """One sample per AGV-transition: flatten ``[*B, A]`` into the batch, drop idle agents.
-
-    The output has flat keys ``observation``, ``action`` (and ``expert_action``) and
-    ``("next", "observation" | "reward" | "done" | "terminated")``, the defaults of
-    :class:`~torchrl.objectives.DQNLoss`. Leg ends are terminal (``("agents", "terminated")``).
-    """
-    agents = batch.get("agents")
-    nxt = batch.get("next").get("agents")
-    keep = agents.get("phase").reshape(-1) != 3  # idle agents carry no task signal
-    out = {
-        "observation": agents.get("observation"),
-        "action": agents.get("action"),
-        ("next", "observation"): nxt.get("observation"),
-        ("next", "reward"): nxt.get("reward"),
-        ("next", "done"): nxt.get("done"),
-        ("next", "terminated"): nxt.get("terminated"),
-    }
-    if with_expert:
-        out["expert_action"] = agents.get("expert_action")
-        out["expert_moves"] = agents.get("expert_moves")
-    n = agents.batch_size.numel()
-    flat = TensorDict(
-        {k: v.reshape(n, *v.shape[agents.batch_dims :]) for k, v in out.items()}, batch_size=[n]
-    )
-    return flat[keep]
-
-
-def margin_loss(
-    q: torch.Tensor,
-    expert_action: torch.Tensor,
-    margin: float,
-    expert_moves: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """DQfD large-margin loss ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)`` (mean).
-
-    With ``expert_moves`` (bool ``[..., >= A]``), every move of the set counts as the expert's:
-    ``l`` is 0 on the set and ``Q(s, a_E)`` is the best value on the set.
-    """
-    num_actions = q.shape[-1]
-    if expert_moves is None:
-        valid = expert_action < num_actions
-        expert_moves = torch.zeros_like(q, dtype=torch.bool).scatter(
-            -1, expert_action.clamp(max=num_actions - 1).unsqueeze(-1), True
-        )
-    else:
-        expert_moves = expert_moves[..., :num_actions]
-        valid = expert_moves.any(-1)
-    q, expert_moves = q[valid], expert_moves[valid]
-    penalty = torch.where(expert_moves, 0.0, margin)
-    q_expert = torch.where(expert_moves, q, -torch.inf).amax(-1)
-    return ((q + penalty).amax(-1) - q_expert).mean()
-
-
-def behaviour_cloning_step(
-    net: nn.Module, optimizer: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float
-) -> tuple[float, float]:
-    """One imitation step (Q-values as logits); returns loss, accuracy.
-
-    With ``expert_moves`` in the batch the loss is ``-log sum_{a in S} p(a)`` over the set ``S`` of
-    shortest moves (plain cross-entropy on ``expert_action`` otherwise); accuracy = argmax in S.
-    """
-    logits = net(batch.get("observation"))
-    num_actions = logits.shape[-1]
-    if "expert_moves" in batch.keys():
-        # set-valued labels: maximise the probability of taking *some* shortest move
-        moves = batch.get("expert_moves")[..., :num_actions]
-    else:
-        target = batch.get("expert_action")
-        moves = torch.zeros_like(logits, dtype=torch.bool).scatter(
-            -1, target.clamp(max=num_actions - 1).unsqueeze(-1), target.unsqueeze(-1) < num_actions
-        )
-    # a 4-action network cannot say "stay": drop the (rare) states where only waiting helps
-    valid = moves.any(-1)
-    logits, moves = logits[valid], moves[valid]
-    loss = (logits.logsumexp(-1) - torch.where(moves, logits, -torch.inf).logsumexp(-1)).mean()
-    accuracy = moves.gather(-1, logits.detach().argmax(-1, keepdim=True)).float().mean()
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    nn.utils.clip_grad_norm_(net.parameters(), max_grad_norm)
-    optimizer.step()
-    return float(loss.detach()), float(accuracy)
 
 
 def _config_dict(cfg: Any) -> dict:
@@ -377,7 +271,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     ).to(device)
     modules: list[nn.Module] = [actor, egreedy]
     if algo.guided:
-        modules.append(ExpertLabeller(layout, seed=cfg.seed, device=device))
+        modules.append(ExpertLabeller(layout, teacher=algo.teacher, seed=cfg.seed, device=device))
     policy = TensorDictSequential(*modules)
 
     loss_module, target_updater, optimizer = build_dqn_objective(algo, flat_actor)
@@ -419,6 +313,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             "episodes": run_state["episodes"],
             "wall_clock": round(time.perf_counter() - started, 1),
             "bc_accuracy": run_state.get("bc_accuracy", math.nan),
+            # guided: held-out agreement with the teacher and the network's stay rate (DAgger)
+            **{k: run_state[k] for k in _GUIDED_STATS if k in run_state},
             **metrics.summary(),
         }
         return record_evaluation(row, run_state, run_dir, net, architecture, logger, on_eval)
@@ -435,8 +331,18 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     with StopOnSignal() as stop:
         # ---- stage 0 (guided): behaviour cloning on planner-labelled states
         if run_state["phase"] == "bc":
-            _pretrain_bc(
-                cfg, env, actor, net, policy, run_state, evaluate, stop, checkpointer, bar, started
+            dagger_pretrain(
+                cfg,
+                env,
+                actor,
+                net,
+                run_state,
+                evaluate,
+                stop,
+                checkpointer,
+                bar,
+                started,
+                log=lambda stats: logger.log_scalars(stats, step=run_state["frames"]),
             )
             if not stop.requested:
                 run_state["phase"] = "rl"
@@ -576,69 +482,3 @@ def _write_eval(run_dir: Path, rows: list[dict]) -> None:
         writer = csv.DictWriter(f, fieldnames=fields, restval="")
         writer.writeheader()
         writer.writerows(rows)
-
-
-def _pretrain_bc(
-    cfg, env, actor, net, policy, run_state, evaluate, stop, checkpointer, bar, started
-):
-    """Behaviour cloning: planner demonstrations first, then states of the learner's own policy.
-
-    Both are labelled by the planner (``ExpertLabeller``): round 0 acts with the planner itself,
-    later rounds act with the current greedy network (plus a little epsilon), so the network
-    learns the expert's action in the states its own mistakes lead to (DAgger).
-    """
-    algo = cfg.algo
-    device = torch.device(cfg.device)
-    layout = env.base_env.layout
-    labeller = ExpertLabeller(layout, seed=cfg.seed, device=device)
-    planner = ShortestPathPolicy(layout, detour_prob=0.25, seed=cfg.seed, device=device)
-    demo = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(max(algo.buffer_size, 1), device=device),
-        batch_size=algo.bc_batch_size,
-    )
-    optimizer = torch.optim.Adam(net.parameters(), lr=algo.bc_lr)
-    steps_per_round = max(1, algo.demo_frames // cfg.env.num_envs)
-    rounds = 0
-    td = env.reset()
-    while run_state["bc_updates"] < algo.bc_updates and not stop.requested:
-        acting = planner if rounds == 0 else actor
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = []
-            for _ in range(steps_per_round):
-                td = labeller(acting(td))
-                if rounds > 0:  # a little exploration off the greedy path
-                    noise = torch.rand(td.get(("agents", "action")).shape, device=device) < 0.05
-                    rand = torch.randint(cfg.env.num_actions, noise.shape, device=device)
-                    td.set(
-                        ("agents", "action"), torch.where(noise, rand, td.get(("agents", "action")))
-                    )
-                td, td_next = env.step_and_maybe_reset(td)
-                rollout.append(td)
-                td = td_next
-            batch = torch.stack(rollout, dim=1)
-        demo.extend(agents_to_samples(batch, with_expert=True))
-        run_state["frames"] += batch.numel()
-        updates = min(algo.bc_updates - run_state["bc_updates"], algo.bc_updates_per_round)
-        acc = 0.0
-        for _ in range(updates):
-            _, acc = behaviour_cloning_step(
-                net, optimizer, demo.sample().to(device), algo.max_grad_norm
-            )
-            run_state["bc_updates"] += 1
-            if stop.requested:
-                break
-        rounds += 1
-        run_state["wall_clock"] = time.perf_counter() - started
-        if bar is not None:
-            bar.update(batch.numel())
-            bar.set_postfix(stage="bc", bc_upd=run_state["bc_updates"], acc=f"{acc:.3f}")
-        run_state["bc_accuracy"] = acc
-        if (
-            run_state["frames"] >= run_state["next_eval"]
-            or run_state["bc_updates"] >= algo.bc_updates
-        ):
-            row = evaluate()
-            run_state["next_eval"] = run_state["frames"] + cfg.eval.every_frames
-            if row["finished_fraction"] >= 1.0:
-                break  # every evaluation job completed: hand over to DDQN fine-tuning
-        checkpointer.save(run_state["frames"])

@@ -14,7 +14,9 @@ from sdqn_torchrl.transforms import (
     DistanceShaping,
     SafetyFilter,
     StallLimit,
+    StepsSinceGoal,
 )
+from sdqn_torchrl.transforms.encoding import FLEET_CHANNELS
 
 __all__ = ["make_env", "make_eval_env", "observation_channels"]
 
@@ -22,7 +24,10 @@ __all__ = ["make_env", "make_eval_env", "observation_channels"]
 def observation_channels(cfg: Any) -> int:
     """Number of planes the encoder of ``cfg`` produces (the Q-network's ``in_channels``)."""
     channels = list(cfg.encoder.channels)
-    return len(channels) + int(bool(cfg.encoder.pod_map) and "pod_map" not in channels)
+    switches = ("pod_map", *FLEET_CHANNELS)
+    return len(channels) + sum(
+        bool(getattr(cfg.encoder, name, False)) and name not in channels for name in switches
+    )
 
 
 def make_env(
@@ -95,12 +100,16 @@ def make_env(
                 distance_fields=fields,
             )
         )
+    fleet = {name: bool(getattr(cfg.encoder, name, False)) for name in FLEET_CHANNELS}
+    if fleet["higher_priority"] or "higher_priority" in cfg.encoder.channels:
+        transforms.append(StepsSinceGoal())  # the priority plane's per-agent age
     transforms.append(
         BinaryMapEncoder(
             base.layout.shape,
             channels=list(cfg.encoder.channels),
             pod_map=cfg.encoder.pod_map,
             dtype=torch.bool,
+            **fleet,
         )
     )
     # row-wise partial-reset merges: the collision limit resets some warehouse almost every step

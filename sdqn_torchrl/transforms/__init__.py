@@ -5,6 +5,7 @@
 * :class:`DistanceShaping`: the distance-based shaped reward (eq. 2).
 * :class:`StallLimit`: truncates training episodes that stop reaching targets.
 * :class:`SafetyFilter`: the deployment action detection (colliding moves become "stay").
+* :class:`StepsSinceGoal`: per-agent steps since the last goal (a fleet planner's priority).
 
 Each one is a :class:`torchrl.envs.Transform` whose keys are constructor arguments (defaults: the
 keys of :class:`sdqn_torchrl.envs.RMFSEnv`), so it can wrap any TorchRL grid env.
@@ -12,6 +13,7 @@ keys of :class:`sdqn_torchrl.envs.RMFSEnv`), so it can wrap any TorchRL grid env
 
 from __future__ import annotations
 
+from sdqn_torchrl.transforms.age import StepsSinceGoal
 from sdqn_torchrl.transforms.collision import CollisionAllowance
 from sdqn_torchrl.transforms.encoding import BinaryMapEncoder
 from sdqn_torchrl.transforms.safety import SafetyFilter
@@ -24,4 +26,5 @@ __all__ = [
     "DistanceShaping",
     "SafetyFilter",
     "StallLimit",
+    "StepsSinceGoal",
 ]

@@ -10,13 +10,30 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Binary, Composite
 from torchrl.envs.transforms import Transform
 
-__all__ = ["BinaryMapEncoder", "CHANNELS"]
+__all__ = ["BinaryMapEncoder", "CHANNELS", "FLEET_CHANNELS"]
 
 #: Channel names the encoder knows. One-hot planes: ``position``, ``last_position``, ``target``;
 #: ``loaded``: the whole plane is 1 when the agent carries a pod; ``others``: cells of the other
-#: agents; ``pod_map``: the env's ``[*B, H, W]`` map (same for every agent).
-CHANNELS = ("position", "last_position", "target", "loaded", "others", "pod_map")
+#: agents; ``pod_map``: the env's ``[*B, H, W]`` map (same for every agent). Fleet planes (off in
+#: the paper): ``others_loaded`` (cells of the other loaded agents), ``others_targets`` (targets of
+#: the other busy agents), ``higher_priority`` (cells of the other busy agents that waited longer
+#: since their last goal, the priority of PIBT-style planners).
+CHANNELS = (
+    "position",
+    "last_position",
+    "target",
+    "loaded",
+    "others",
+    "pod_map",
+    "others_loaded",
+    "others_targets",
+    "higher_priority",
+)
+#: the optional fleet planes, in the order the constructor switches append them
+FLEET_CHANNELS = ("others_loaded", "others_targets", "higher_priority")
 _ONE_HOT = ("position", "last_position", "target")
+_PAIRWISE = FLEET_CHANNELS
+_IDLE_PHASE = 3  # RMFSEnv's phase of an AGV without a task
 
 
 class BinaryMapEncoder(Transform):
@@ -30,6 +47,13 @@ class BinaryMapEncoder(Transform):
     * ``"others"``: a 1 at every cell occupied by another agent of the same environment;
     * ``"pod_map"`` (off by default, as in the paper): the env's ``[*B, H, W]`` boolean map,
       identical for all agents (lets a policy generalise across layouts).
+    * fleet planes (off by default, as in the paper), what a fleet planner's joint action depends
+      on and the five planes do not show: ``"others_loaded"`` (a 1 at every other loaded agent),
+      ``"others_targets"`` (a 1 at the target of every other busy agent, i.e. phase not idle) and
+      ``"higher_priority"`` (a 1 at every other busy agent whose ``age_key``, the steps since its
+      last goal written by :class:`~sdqn_torchrl.transforms.StepsSinceGoal`, is larger than the
+      agent's own: PIBT's priority order). They are rendered from ``[*B, A, A]`` pairwise masks
+      and one scatter-add each, no loop over agents.
 
     The channels are emitted in the order given. Rendering is one scatter for the one-hot planes
     plus broadcasts for the full planes: no Python loop over environments or agents. The output
@@ -53,11 +77,17 @@ class BinaryMapEncoder(Transform):
         grid_shape: ``(H, W)`` of the grid.
         channels: channel names, a subset of :data:`CHANNELS`, in output order.
         pod_map: append the ``"pod_map"`` channel (if not already listed).
+        others_loaded, others_targets, higher_priority: append that fleet channel (if not already
+            listed), after ``pod_map``.
         dtype: output dtype, ``torch.bool`` or a float/int dtype (values 0 and 1).
         out_key: where the planes are written.
         position_key, last_position_key, target_key: int64 ``[*B, A, 2]`` ``(row, col)`` entries.
         loaded_key: bool ``[*B, A, 1]`` (or ``[*B, A]``) entry.
         pod_map_key: bool ``[*B, H, W]`` entry, read only when the ``pod_map`` channel is on.
+        phase_key: int64 ``[*B, A, 1]`` task phase (3 = idle), read by ``others_targets`` and
+            ``higher_priority``.
+        age_key: int64 ``[*B, A, 1]`` steps since the agent's last goal, read by
+            ``higher_priority``.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -83,6 +113,9 @@ class BinaryMapEncoder(Transform):
         grid_shape: Sequence[int],
         channels: Sequence[str] = ("position", "last_position", "target", "loaded", "others"),
         pod_map: bool = False,
+        others_loaded: bool = False,
+        others_targets: bool = False,
+        higher_priority: bool = False,
         dtype: torch.dtype = torch.float32,
         out_key: NestedKey = ("agents", "observation"),
         position_key: NestedKey = ("agents", "position"),
@@ -90,12 +123,21 @@ class BinaryMapEncoder(Transform):
         target_key: NestedKey = ("agents", "target"),
         loaded_key: NestedKey = ("agents", "loaded"),
         pod_map_key: NestedKey = "pod_map",
+        phase_key: NestedKey = ("agents", "phase"),
+        age_key: NestedKey = ("agents", "goal_age"),
     ) -> None:
         if len(grid_shape) != 2 or min(grid_shape) < 1:
             raise ValueError(f"BinaryMapEncoder: grid_shape must be (H, W), got {grid_shape!r}.")
         channels = tuple(channels)
-        if pod_map and "pod_map" not in channels:
-            channels = (*channels, "pod_map")
+        switches = {
+            "pod_map": pod_map,
+            "others_loaded": others_loaded,
+            "others_targets": others_targets,
+            "higher_priority": higher_priority,
+        }
+        for name, on in switches.items():
+            if on and name not in channels:
+                channels = (*channels, name)
         unknown = [c for c in channels if c not in CHANNELS]
         if unknown or not channels or len(set(channels)) != len(channels):
             raise ValueError(
@@ -114,12 +156,20 @@ class BinaryMapEncoder(Transform):
             "loaded": unravel_key(loaded_key),
             "pod_map": unravel_key(pod_map_key),
         }
-        # "others" is rendered from the positions
+        self.phase_key = unravel_key(phase_key)
+        self.age_key = unravel_key(age_key)
+        needs = {
+            "others": (),
+            "others_loaded": (self.key_of["loaded"],),
+            "others_targets": (self.key_of["target"], self.phase_key),
+            "higher_priority": (self.phase_key, self.age_key),
+        }
+        # "others" and the fleet planes are rendered from the positions (and what `needs` says)
         in_keys = []
         for name in channels:
-            key = self.key_of.get(name, self.position_key)
-            if key not in in_keys:
-                in_keys.append(key)
+            for key in needs.get(name, (self.key_of.get(name),)):
+                if key not in in_keys:
+                    in_keys.append(key)
         if self.position_key not in in_keys:
             in_keys.insert(0, self.position_key)
         super().__init__(in_keys=in_keys, out_keys=[self.out_key])
@@ -160,6 +210,14 @@ class BinaryMapEncoder(Transform):
             elif name == "pod_map":
                 pods = tensordict.get(self.key_of["pod_map"])
                 out[..., c, :] = pods.reshape(*lead[:-1], 1, cells)
+            elif name in _PAIRWISE:
+                cell, include = self._pairwise(name, tensordict, position, own)
+                # include[..., i, j]: agent i's plane shows agent j at cell[..., j]
+                count = torch.zeros((*lead, cells), dtype=torch.uint8, device=position.device)
+                count.scatter_add_(
+                    -1, cell.unsqueeze(-2).expand_as(include), include.to(torch.uint8)
+                )
+                out[..., c, :] = count.bool()
             else:  # "others": occupancy of the env, minus the agent itself
                 # a byte per cell is enough to count fewer than 256 agents
                 count = torch.uint8 if lead[-1] < 256 else torch.int32
@@ -181,6 +239,30 @@ class BinaryMapEncoder(Transform):
             # through uint8: the bool -> float kernel is slower than the uint8 -> float one
             out = out.view(torch.uint8).to(self.dtype)
         return out
+
+    def _pairwise(
+        self, name: str, tensordict: TensorDictBase, position: torch.Tensor, own: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(cell index ``[*B, A]`` of each agent j, mask ``[*B, A, A]`` of the j agent i sees)."""
+        agents = own.shape[-1]
+        other = ~torch.eye(agents, dtype=torch.bool, device=own.device)
+        if name == "others_loaded":
+            loaded = tensordict.get(self.key_of["loaded"]).reshape(own.shape)
+            return own, other & loaded.unsqueeze(-2)
+        busy = tensordict.get(self.phase_key).reshape(own.shape) != _IDLE_PHASE
+        if name == "others_targets":
+            target = self._flat_index(tensordict.get(self.key_of["target"]))
+            return target, other & busy.unsqueeze(-2)
+        age = tensordict.get(self.age_key, None)
+        if age is None:
+            raise KeyError(
+                f"BinaryMapEncoder: the 'higher_priority' plane needs {self.age_key!r} (steps "
+                "since each agent's last goal): put a StepsSinceGoal transform before the "
+                "encoder, or set age_key= to the env's entry."
+            )
+        age = age.reshape(own.shape)
+        higher = age.unsqueeze(-2) > age.unsqueeze(-1)  # [..., i, j]: j waited longer than i
+        return own, other & busy.unsqueeze(-2) & higher
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         next_tensordict.set(self.out_key, self.render(next_tensordict))

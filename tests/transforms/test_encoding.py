@@ -192,3 +192,76 @@ def test_rmfs_paper_observation_is_binary_and_sparse(capsys):
     assert fraction < 0.25
     loaded = td["next", "agents", "loaded"].float().mean()
     torch.testing.assert_close(per_channel[3], loaded)
+
+
+# ------------------------------------------------------------------ fleet planes
+def fleet_reference(td, grid_shape):
+    """Loop reference of the three fleet planes ``[*B, A, 3, H, W]`` (float)."""
+    a = td["agents"]
+    lead = a["position"].shape[:-1]
+    n, agents = lead[:-1].numel(), lead[-1]
+    pos = a["position"].reshape(n, agents, 2)
+    target = a["target"].reshape(n, agents, 2)
+    loaded = a["loaded"].reshape(n, agents)
+    busy = a["phase"].reshape(n, agents) != 3
+    age = a["goal_age"].reshape(n, agents)
+    out = torch.zeros(n, agents, 3, *grid_shape)
+    for e in range(n):
+        for i in range(agents):
+            for j in range(agents):
+                if j == i:
+                    continue
+                if loaded[e, j]:
+                    out[e, i, 0, pos[e, j, 0], pos[e, j, 1]] = 1
+                if busy[e, j]:
+                    out[e, i, 1, target[e, j, 0], target[e, j, 1]] = 1
+                    if age[e, j] > age[e, i]:
+                        out[e, i, 2, pos[e, j, 0], pos[e, j, 1]] = 1
+    return out.reshape(*lead, 3, *grid_shape)
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_fleet_planes_match_loop_reference(batch):
+    gen = torch.Generator().manual_seed(3)
+    td = random_coords(batch, 6, (7, 8), gen)
+    td["agents", "phase"] = torch.randint(4, (*batch, 6, 1), generator=gen)
+    td["agents", "goal_age"] = torch.randint(5, (*batch, 6, 1), generator=gen)
+    enc = BinaryMapEncoder(
+        (7, 8), others_loaded=True, others_targets=True, higher_priority=True, pod_map=True
+    )
+    assert enc.channels[-4:] == ("pod_map", "others_loaded", "others_targets", "higher_priority")
+    out = enc(td.clone())["agents", "observation"]
+    assert out.shape == (*batch, 6, 9, 7, 8)
+    torch.testing.assert_close(out[..., 6:, :, :], fleet_reference(td, (7, 8)))
+    # the paper's five planes are unchanged by the switches
+    paper = BinaryMapEncoder((7, 8))(td.clone())["agents", "observation"]
+    torch.testing.assert_close(out[..., :5, :, :], paper)
+
+
+def test_higher_priority_needs_the_age_entry():
+    gen = torch.Generator().manual_seed(0)
+    td = random_coords((2,), 3, (4, 4), gen)
+    td["agents", "phase"] = torch.zeros(2, 3, 1, dtype=torch.int64)
+    with pytest.raises(KeyError, match="StepsSinceGoal"):
+        BinaryMapEncoder((4, 4), higher_priority=True)(td)
+
+
+def test_fleet_planes_in_rmfs_env_check_specs():
+    from torchrl.envs import Compose
+
+    from sdqn_torchrl.transforms import StepsSinceGoal
+
+    env = TransformedEnv(
+        rmfs.RMFSEnv(layout="paper", num_agvs=4, batch_size=[3], seed=0),
+        Compose(
+            StepsSinceGoal(),
+            BinaryMapEncoder(
+                (16, 16), others_loaded=True, others_targets=True, higher_priority=True
+            ),
+        ),
+    )
+    check_env_specs(env, seed=0)
+    td = env.rollout(20, break_when_any_done=False)
+    obs = td["next", "agents", "observation"]
+    assert obs.shape == (3, 20, 4, 8, 16, 16)
+    torch.testing.assert_close(obs[..., 5:, :, :], fleet_reference(td["next"], (16, 16)))
