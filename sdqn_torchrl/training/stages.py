@@ -453,7 +453,13 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
         else:
             raise ValueError(f"policy must be 'ann', 'student' or 'snn', got {name!r}")
         env = make_eval_env(cfg, safety_filter=safety, stream="test")
-        metrics = evaluate_policy(env, policy, seed=seed, progress=cfg.progress)
+        metrics = evaluate_policy(
+            env,
+            policy,
+            seed=seed,
+            progress=cfg.progress,
+            max_agent_actions=cfg.eval.max_agent_actions,
+        )
         results[name] = {
             "job_stream": {"stream": "test", "test_seed": int(cfg.eval.test_seed), "jobs": jobs},
             "safety_filter": safety,
