@@ -23,7 +23,17 @@ from omegaconf import DictConfig
 from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
 
 
+def _threads(cfg: DictConfig) -> None:
+    # threads= must hold for every stage, not only training: on a shared machine torch's
+    # default (all cores, spinning OpenMP workers) can be several times slower than 1 thread
+    if cfg.threads:
+        import torch
+
+        torch.set_num_threads(int(cfg.threads))
+
+
 def _source(cfg: DictConfig) -> Path:
+    _threads(cfg)
     if not cfg.source:
         raise SystemExit(
             "source=<run directory> is required: the directory written by sdqn-train or "
@@ -94,6 +104,7 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> str:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 def pipeline_main(cfg: DictConfig) -> None:
+    _threads(cfg)
     run_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
     table = run_pipeline(cfg, run_dir)
     print(f"\nrun directory: {run_dir}\n")

@@ -441,6 +441,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             "frames": run_state["frames"],
             "updates": run_state["updates"],
             "bc_updates": run_state["bc_updates"],
+            "epsilon": float(egreedy.eps),
+            "next_eval": run_state["next_eval"],
             "wall_clock": round(run_state["wall_clock"], 1),
             "interrupted": stop.requested,
             "run_dir": str(run_dir),

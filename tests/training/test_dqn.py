@@ -105,17 +105,52 @@ def test_seeded_runs_are_reproducible(tmp_path, tiny):
     assert a["completion_degree"] == b["completion_degree"] and a["updates"] == b["updates"]
 
 
+def _weights(path):
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
 def test_resume_continues_the_run(tmp_path, tiny):
-    cfg = tiny()
-    cfg.algo.total_frames = 128
-    first = train_dqn(cfg, tmp_path)
-    cfg2 = tiny()
-    cfg2.algo.total_frames = 256
-    cfg2.resume = str(tmp_path)
-    second = train_dqn(cfg2, tmp_path)
-    assert second["frames"] == 256 and second["updates"] > first["updates"]
-    rows = (tmp_path / "eval.csv").read_text().strip().splitlines()
-    assert len(rows) == 3  # header + first run's final eval + resumed run's final eval
+    """An interrupted + resumed run against an uninterrupted one of the same config."""
+
+    def config(frames, resume=None):
+        cfg = tiny()
+        cfg.algo.total_frames = frames
+        cfg.eval.every_frames = 96
+        cfg.resume = None if resume is None else str(resume)
+        return cfg
+
+    whole = train_dqn(config(256), tmp_path / "whole")  # checkpoints at 128 and at the end
+    first = train_dqn(config(128), tmp_path / "part")
+    assert first["frames"] == 128
+    # restore both at frame 128 and stop at once: the interrupted run saved exactly the state the
+    # uninterrupted one had there (weights, epsilon, global RNG, evaluation schedule)
+    states = {}
+    for name in ("part", "whole"):
+        source = tmp_path / name / "checkpoints"
+        at_128 = next(p for p in sorted(source.iterdir()) if p.name.endswith("000000000128"))
+        restored = train_dqn(config(128, resume=at_128), tmp_path / f"restored_{name}")
+        states[name] = (
+            restored,
+            _weights(tmp_path / f"restored_{name}" / "policy.pt"),
+            torch.random.get_rng_state(),
+        )
+    (a, wa, rng_a), (b, wb, rng_b) = states["part"], states["whole"]
+    assert a["frames"] == b["frames"] == 128 and a["updates"] == b["updates"]
+    assert a["epsilon"] == b["epsilon"] and a["next_eval"] == b["next_eval"] == 160
+    assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert torch.equal(rng_a, rng_b)
+    # continuing the interrupted run reaches the uninterrupted one's counters and schedule
+    second = train_dqn(config(256, resume=tmp_path / "part"), tmp_path / "part")
+    assert (second["frames"], second["updates"]) == (whole["frames"], whole["updates"])
+    assert second["epsilon"] == whole["epsilon"] and second["next_eval"] == whole["next_eval"]
+
+    def eval_frames(run):
+        rows = (tmp_path / run / "eval.csv").read_text().strip().splitlines()[1:]
+        return [int(r.split(",")[0]) for r in rows]
+
+    # same evaluations at the same frames (plus the interrupted run's final one at 128)
+    assert eval_frames("whole") == [64, 192, 256]
+    assert eval_frames("part") == [64, 128, 192, 256]
 
 
 def test_resume_refuses_another_architecture(tmp_path, tiny):
