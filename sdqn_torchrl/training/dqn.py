@@ -50,6 +50,7 @@ from sdqn_torchrl.training.guided import (
     agents_to_samples,
     behaviour_cloning_step,
     dagger_pretrain,
+    make_bc_state,
     margin_loss,
 )
 from sdqn_torchrl.training.run_logger import RunLogger
@@ -302,6 +303,14 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     )
     if cfg.save_buffer:
         checkpoint.register("replay_buffer", buffer)
+    bc_state = None
+    if algo.guided and algo.bc_updates:
+        # behaviour cloning resumes with its own optimizer (and, like the replay buffer with
+        # save_buffer=true, its demonstration buffer); the round counter is in run_state
+        bc_state = make_bc_state(algo, net, device)
+        checkpoint.register("bc_optimizer", bc_state["optimizer"])
+        if cfg.save_buffer:
+            checkpoint.register("demo_buffer", bc_state["demo"])
     checkpointer = start_run_checkpointer(checkpoint, cfg, run_dir, architecture)
     logger = RunLogger(cfg.logger, run_dir, exp_name=str(cfg.experiment))
 
@@ -351,6 +360,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
                 bar,
                 started,
                 log=lambda stats: logger.log_scalars(stats, step=run_state["frames"]),
+                bc_state=bc_state,
             )
             if not stop.requested:
                 run_state["phase"] = "rl"

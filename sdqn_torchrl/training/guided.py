@@ -45,6 +45,7 @@ __all__ = [
     "agents_to_samples",
     "add_shield",
     "dagger_pretrain",
+    "make_bc_state",
 ]
 
 ACTION = ("agents", "action")
@@ -462,8 +463,32 @@ def heldout_agreement(net: nn.Module, samples: TensorDictBase, chunk: int = 2048
     return {"exact": mean("exact"), "set": mean("accuracy"), "stay_rate": mean("stay_rate")}
 
 
+def make_bc_state(algo: Any, net: nn.Module, device: torch.device | str) -> dict:
+    """The behaviour-cloning state a run checkpoints: ``demo`` buffer and ``optimizer``.
+
+    Built before the run's checkpoint so that a resume during behaviour cloning restores them
+    (the DAgger round counter lives in ``run_state``).
+    """
+    demo = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(max(algo.buffer_size, 1), device=device),
+        batch_size=algo.bc_batch_size,
+    )
+    return {"demo": demo, "optimizer": torch.optim.Adam(net.parameters(), lr=algo.bc_lr)}
+
+
 def dagger_pretrain(
-    cfg, env, actor, net, run_state, evaluate, stop, checkpointer, bar, started, log=None
+    cfg,
+    env,
+    actor,
+    net,
+    run_state,
+    evaluate,
+    stop,
+    checkpointer,
+    bar,
+    started,
+    log=None,
+    bc_state: dict | None = None,
 ) -> None:
     """Behaviour cloning on teacher-labelled states: teacher demonstrations, then DAgger.
 
@@ -504,11 +529,9 @@ def dagger_pretrain(
             shield,
             **shield_kwargs(cfg),
         )
-    demo = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(max(algo.buffer_size, 1), device=device),
-        batch_size=algo.bc_batch_size,
-    )
-    optimizer = torch.optim.Adam(net.parameters(), lr=algo.bc_lr)
+    if bc_state is None:
+        bc_state = make_bc_state(algo, net, device)
+    demo, optimizer = bc_state["demo"], bc_state["optimizer"]
     loss_module = SetImitationLoss(net)
     steps_per_round = max(1, algo.demo_frames // cfg.env.num_envs)
     epsilon = float(getattr(algo, "dagger_epsilon", 0.05))

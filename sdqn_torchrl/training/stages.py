@@ -616,10 +616,12 @@ def summary_table(run_dir: Path) -> str:
     for name in ("ann", "student", "snn"):
         if name in ev:
             r = ev[name]
-            add(f"evaluate {name}", "completion degree", r["completion_degree"])
-            add(f"evaluate {name}", "action length (finished jobs)", r["action_length"])
-            add(f"evaluate {name}", "collisions / job", r["collisions"])
-            add(f"evaluate {name}", "safety overrides / job", r["safety_overrides"])
+            stream = r.get("job_stream", {})
+            where = f"evaluate {name} ({stream.get('jobs', '?')} {stream.get('stream', '?')} jobs)"
+            add(where, "completion degree", r["completion_degree"])
+            add(where, "action length (finished jobs)", r["action_length"])
+            add(where, "collisions / job", r["collisions"])
+            add(where, "safety overrides / job", r["safety_overrides"])
     if (run_dir / "distill.json").exists():
         d = json.loads((run_dir / "distill.json").read_text())
         for key in ("initial_agreement", "final_agreement"):
@@ -629,6 +631,8 @@ def summary_table(run_dir: Path) -> str:
                     f"teacher/student {key.replace('_', ' ')} ({d.get('agreement_on', '')})",
                     d[key],
                 )
+        if "lineage" in d:
+            add("distill", "lineage", d["lineage"]["summary"])
         tuned = d.get("snn_finetune")
         if tuned:
             c = tuned["config"]
@@ -646,6 +650,8 @@ def summary_table(run_dir: Path) -> str:
             f"CR (T={s['timesteps']}, k={s['first_layer_scale']:g}, {s['spike_mode']})",
             s["conversion_rate"],
         )
+        if "tied_fraction" in s:
+            add("convert", "SNN outputs tied at the top (counted as misses)", s["tied_fraction"])
     if (run_dir / "export" / "export.json").exists():
         e = json.loads((run_dir / "export" / "export.json").read_text())
         add("export", "Speck verdict", e["speck_verdict"])

@@ -233,3 +233,33 @@ def test_dqn_target_bootstraps_through_a_collision_limit_truncation():
     cut["next", "terminated"] = torch.ones_like(cut["next", "terminated"])
     # the truncated transition's target includes gamma * Q_target(next): it differs from a cut one
     assert not torch.allclose(boot, loss(cut)["loss"])
+
+
+def test_resume_during_behaviour_cloning_restores_its_state(tmp_path, tiny):
+    import signal
+
+    from torchrl.checkpoint import Checkpoint
+
+    def config(resume=None):
+        cfg = tiny(guided=True, demo_frames=64, bc_updates=4, bc_updates_per_round=2)
+        cfg.encoder.pod_map = True
+        cfg.eval.every_frames = 64  # an evaluation after every DAgger round
+        cfg.resume = None if resume is None else str(resume)
+        return cfg
+
+    # interrupted (SIGINT) after the first round, during behaviour cloning
+    part = train_dqn(config(), tmp_path, on_eval=lambda row: signal.raise_signal(signal.SIGINT))
+    assert part["interrupted"] and part["bc_updates"] == 2
+    last = sorted((tmp_path / "checkpoints").iterdir())[-1]
+    opt = torch.optim.Adam(PaperQNet(6, 4).parameters())
+    run_state: dict = {}
+    Checkpoint(bc_optimizer=opt, run_state=run_state).load(
+        last, components={"bc_optimizer", "run_state"}
+    )
+    # the BC optimizer (2 Adam steps) and the DAgger round counter are in the checkpoint
+    assert run_state["phase"] == "bc" and run_state["dagger_rounds"] == 1
+    assert all(int(s["step"]) == 2 for s in opt.state_dict()["state"].values())
+    # resuming finishes behaviour cloning where it stopped: 2 more updates, then RL
+    whole = train_dqn(config(resume=tmp_path), tmp_path)
+    assert whole["bc_updates"] == 4 and not whole["interrupted"]
+    assert whole["frames"] == json.loads((tmp_path / "summary.json").read_text())["frames"]
