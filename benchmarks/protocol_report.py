@@ -6,8 +6,8 @@ student's recorded lineage) and writes one markdown file: the held-out split and
 with the training split, the conversion rate with its tied / silent fractions, the test-job
 rows of every evaluation file, and Table II.
 
-Run: ``python benchmarks/protocol_report.py --run runs/protocol_v8 --table2 _table2
---out results/protocol_1agv/summary.md``.
+Run: ``python benchmarks/protocol_report.py --run runs/protocol_v8 --table2 _table2_multi
+_table2_single --out results/protocol_1agv/summary.md``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,9 @@ def _filter(r: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", type=Path, required=True)
-    parser.add_argument("--table2", default="", help="output_suffix of the Table II convert run")
+    parser.add_argument(
+        "--table2", nargs="*", default=[""], help="output_suffix(es) of the Table II convert runs"
+    )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     run = args.run
@@ -92,16 +94,20 @@ def main() -> None:
             "",
         ]
 
-    table = run / f"conversion{args.table2}.csv"
-    if table.exists():
-        with table.open() as f:
-            data = list(csv.DictReader(f))
+    data = []
+    for suffix in args.table2:
+        table = run / f"conversion{suffix}.csv"
+        if table.exists():
+            with table.open() as f:
+                data += list(csv.DictReader(f))
+    if data:
         scale = [r for r in data if r["sweep"] == "scale"]
         ks = sorted({float(r["k"]) for r in scale})
         n = scale[0]["states"] if scale else "?"
         lines += [
-            f"## Table II (CR %, T=4, first {n} held-out states; tied % in parentheses, "
-            f"`conversion{args.table2}.csv`)",
+            f"## Table II (CR %, T=4, first {n} held-out states; tied % in parentheses; "
+            + ", ".join(f"`conversion{x}.csv`" for x in args.table2)
+            + ")",
             "",
             "| network | spike mode | " + " | ".join(f"k={k:g}" for k in ks) + " |",
             "|---|---|" + "---|" * len(ks),

@@ -56,7 +56,8 @@ def distill_main(cfg: DictConfig) -> None:
     run_dir = _source(cfg)
     if not (run_dir / "trajectories").exists():
         _print({"collect": stage_collect(cfg, run_dir)})
-    _print({"distill": stage_distill(cfg, run_dir)})
+    if cfg.distill.enabled:  # distill.enabled=false: collect only
+        _print({"distill": stage_distill(cfg, run_dir)})
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")

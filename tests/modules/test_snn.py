@@ -317,9 +317,15 @@ def test_conversion_rate_of_snn_against_itself():
     torch.manual_seed(4)
     snn = SpikingQNet.from_ann(PaperQNet(5, 5, bias=False), first_layer_scale=7.0)
     states = binary_states(50)
-    assert conversion_rate(snn, snn, states, batch_size=7) == 1.0
+    from sdqn_torchrl.modules.snn import conversion_stats
+
+    # against itself the SNN agrees everywhere except where its own top output is tied
+    stats = conversion_stats(snn, snn, states, batch_size=7)
+    assert stats["cr"] == pytest.approx(1.0 - stats["tied_fraction"])
     td = TensorDict({("agents", "observation"): states.reshape(10, 5, 5, 16, 16)}, [10])
-    assert conversion_rate(snn, snn, td, key=("agents", "observation")) == 1.0
+    assert conversion_rate(snn, snn, td, key=("agents", "observation")) == stats["cr"]
+    ann = PaperQNet(5, 5, bias=False)
+    assert conversion_rate(ann, ann, states, batch_size=7) == 1.0  # float outputs never tie
 
 
 def test_conversion_rate_counts_disagreements():
@@ -415,3 +421,30 @@ def test_works_with_export_helpers():
     states = binary_states(12)
     assert infer_input_shape(snn) == (5, 16, 16)
     assert torch.equal(spiking_q_values(snn, states), snn(states) * snn.timesteps)
+
+
+def test_conversion_rate_counts_ties_and_silent_outputs_as_misses():
+    """Issue 11: argmax turned a silent SNN (all-zero outputs) into action 0, so its "CR" was
+    the reference's frequency of action 0."""
+    from sdqn_torchrl import export
+    from sdqn_torchrl.modules.snn import conversion_stats
+
+    class Fixed(nn.Module):
+        def __init__(self, rows):
+            super().__init__()
+            self.rows = rows
+            self.anchor = nn.Parameter(torch.zeros(()))
+
+        def forward(self, x):
+            return self.rows[: x.shape[0]].to(x.dtype)
+
+    states = torch.zeros(4, 5, 16, 16)
+    ann_q = torch.tensor([[2.0, 1, 0, 0], [3.0, 0, 1, 0], [0.0, 5, 1, 0], [0.0, 0, 4, 1]])
+    snn_q = torch.tensor([[0.0, 0, 0, 0], [1.0, 1, 0, 0], [0.0, 2, 1, 0], [0.0, 0, 3, 1]])
+    stats = conversion_stats(Fixed(ann_q), Fixed(snn_q), states)
+    # state 0: silent (argmax would say 0 = the ANN's action); state 1: tie 0/1; 2 and 3 agree
+    assert stats["cr"] == 0.5
+    assert stats["tied_fraction"] == 0.5 and stats["silent_fraction"] == 0.25
+    assert conversion_rate(Fixed(ann_q), Fixed(snn_q), states) == 0.5
+    assert export.conversion_rate(ann_q, snn_q) == 0.5  # the export's CR is the same rule
+    assert export.conversion_rate(ann_q, torch.zeros(4, 4)) == 0.0

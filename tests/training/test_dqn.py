@@ -148,9 +148,10 @@ def test_resume_continues_the_run(tmp_path, tiny):
         rows = (tmp_path / run / "eval.csv").read_text().strip().splitlines()[1:]
         return [int(r.split(",")[0]) for r in rows]
 
-    # same evaluations at the same frames (plus the interrupted run's final one at 128)
-    assert eval_frames("whole") == [64, 192, 256]
-    assert eval_frames("part") == [64, 128, 192, 256]
+    # the same evaluations at the same frames: the curve of the resumed run is the
+    # uninterrupted run's schedule (the interrupted run's final evaluation at 128 came after its
+    # last checkpoint at that step, so the restored run state, and eval.csv, do not keep it)
+    assert eval_frames("part") == eval_frames("whole") == [64, 192, 256]
 
 
 def test_resume_refuses_another_architecture(tmp_path, tiny):
