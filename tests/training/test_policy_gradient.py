@@ -153,7 +153,8 @@ def test_train_policy_gradient_runs_and_updates_the_actor(tmp_path, name):
     with (run / "eval.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [int(r["frames"]) for r in rows] == [64, 128]
-    assert 0.0 <= summary["completion_degree"] <= 1.0
+    # the summary is the last evaluation row (validation jobs)
+    assert summary["completion_degree"] == float(rows[-1]["completion_degree"])
     before, after = _weights(tmp_path / "init"), _weights(run)
     assert any(not torch.equal(before[k], after[k]) for k in before)
 

@@ -114,4 +114,9 @@ def test_collector_runs_the_composed_env():
     assert len(batches) == 2
     batch = batches[0]
     assert batch["next", "agents", "observation"].shape[-3:] == (5, 16, 16)
-    assert batch.get(("next", "collision_count"), None) is not None
+    # the counter adds each step's colliding agent-steps to the count the step started from
+    # (0 after a reset), and the episode is truncated exactly when it passes the limit (5)
+    count = batch["next", "collision_count"].squeeze(-1)  # [8, 10]
+    bumped = batch["next", "agents", "collision"].squeeze(-1).sum(-1)
+    assert torch.equal(count, batch["collision_count"].squeeze(-1) + bumped)
+    assert torch.equal(batch["next", "truncated"].squeeze(-1), count > 5)
