@@ -66,7 +66,9 @@ def convert_main(cfg: DictConfig) -> None:
 
     run_dir = _source(cfg)
     _print(stage_convert(cfg, run_dir))
-    print((run_dir / "conversion.md").read_text())
+    table = run_dir / f"conversion{cfg.convert.output_suffix or ''}.md"
+    if table.exists():  # no sweep configured (e.g. sweep_scales=[]): snn.json only
+        print(table.read_text())
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
