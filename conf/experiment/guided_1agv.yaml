@@ -18,7 +18,8 @@ algo:
   bc_updates_per_round: 100
   bc_batch_size: 64
 eval:
-  jobs: 5
+  jobs: 5  # validation jobs (eval.validation_seed): eval.csv, keep-best, stopping BC
+  test_jobs: 10  # test jobs (eval.test_seed): sdqn-eval / the pipeline's reported numbers
   every_frames: 20000
   max_steps: 8000
 threads: 2

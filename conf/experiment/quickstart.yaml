@@ -18,7 +18,8 @@ algo:
   bc_updates_per_round: 100
   bc_batch_size: 64
 eval:
-  jobs: 2
+  jobs: 2  # validation jobs: eval.csv, keep-best, stopping behaviour cloning
+  test_jobs: 5  # test jobs: the pipeline's reported numbers only
   every_frames: 100000
   max_steps: 2000
 collect:
