@@ -15,6 +15,7 @@ from sdqn_torchrl.modules.snn import SpikingQNet, conversion_rate, to_spiking_po
 
 __all__ = [
     "DuelingQNet",
+    "PIBTPolicy",
     "PaperActorNet",
     "PaperQNet",
     "PaperValueNet",
@@ -25,3 +26,12 @@ __all__ = [
     "kaiming_init_",
     "paper_trunk",
 ]
+
+
+def __getattr__(name: str):
+    # PIBTPolicy imports numba (its compiled kernel): loaded on first use only
+    if name == "PIBTPolicy":
+        from sdqn_torchrl.modules.pibt import PIBTPolicy
+
+        return PIBTPolicy
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

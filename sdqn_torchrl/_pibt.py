@@ -1,0 +1,518 @@
+"""The PIBT core: one-step multi-AGV planning by priority inheritance with backtracking.
+
+PIBT (Okumura et al., "Priority Inheritance with Backtracking for Iterative Multi-agent Path
+Finding", IJCAI 2019) plans one step for all agents at once: agents are visited by decreasing
+priority (steps since their last goal, ties broken by a seeded random offset); each takes its best
+free candidate cell, and an agent whose candidate is occupied by an unplanned agent lends it its
+priority, so the occupant is planned next and must move out of the way (it may not swap back).
+If the occupant cannot move, the requester backtracks to its next candidate.
+
+Two RMFS rules make it complete on our warehouses (NOTES section 7):
+
+* (a) **no stranding**: a loaded AGV never steps where its target becomes unreachable under the
+  loaded movement rules (aisles plus its own target only);
+* (b) **dead-end zones**: loaded-aisle cells outside the 2-core of the loaded-aisle graph (not on
+  a cycle) form corridor zones; the corridors that end in the same picking station form one zone
+  with that station, and corridor pieces reachable only through stations (pockets) are zones of
+  their own. A zone holds at most one loaded AGV (a loaded AGV may not enter a zone another
+  loaded AGV occupies or enters this step) and the loaded AGV inside a zone has top priority.
+
+Candidate order per agent: an external preference (e.g. a Q-network's action values, the
+CS-PIBT shield of Veerapaneni et al., ICAPS 2024), then distance-to-go, then a seeded random tie
+break. Without a preference this is the planner's distance order. Idle agents (no task left)
+prefer to stay, have the lowest priority and are pushed out of the way when needed. The result
+respects :class:`~sdqn_torchrl.envs.RMFSEnv`'s conflict rule exactly (no two agents into one
+cell, no swaps, following into a vacated cell only when its occupant moves), so it never collides.
+
+The kernel is compiled with numba (``cache=True``: the first call in a fresh environment
+compiles for a few seconds, later processes load the cache). This module imports neither
+``envs`` nor ``modules`` (it reads a layout by duck typing), so transforms may use it.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import torch
+
+from sdqn_torchrl._moves import ACTION_DELTAS, STAY
+
+__all__ = ["PIBTTables", "PIBTPlanner", "pibt_step"]
+
+_INF = 1 << 30
+_TIER = 1.0e9  # priority offset per tier (idle -1, normal 0, aged 1, loaded in a zone 2)
+
+
+@dataclass(frozen=True)
+class PIBTTables:
+    """Layout-derived tables of the kernel, on the grid padded with one ring of walls.
+
+    Cells are flat indices ``(r + 1) * (W + 2) + c + 1``; leaving the grid lands on a wall.
+
+    Attributes:
+        height, width: the layout's shape.
+        passable: bool ``[2, C]``: may an unloaded (0) / loaded (1) AGV enter the cell when it
+            is not its target.
+        target_index: int64 ``[C]``: row of ``distance`` for pod spots and stations, -1 else.
+        distance: int32 ``[2, T, C]``: moves to target ``T`` under the unloaded / loaded rules
+            (the start cell need not be passable), ``2**30`` if unreachable.
+        zone: int64 ``[C]``: dead-end zone of a cell (aisle cells and stations), -1 outside.
+        num_zones: number of zones.
+        offsets: int64 ``[5]``: flat cell offset of each action.
+    """
+
+    height: int
+    width: int
+    passable: np.ndarray
+    target_index: np.ndarray
+    distance: np.ndarray
+    zone: np.ndarray
+    num_zones: int
+    offsets: np.ndarray
+
+    @classmethod
+    def from_layout(cls, layout) -> PIBTTables:
+        """Build the tables of a :class:`~sdqn_torchrl.envs.WarehouseLayout` (duck typed:
+        ``shape``, ``passable(loaded)``, ``pod_cells``, ``station_cells``)."""
+        height, width = layout.shape
+        hp, wp = height + 2, width + 2
+        size = hp * wp
+
+        def pad(mask) -> np.ndarray:
+            out = np.zeros((hp, wp), dtype=np.bool_)
+            out[1:-1, 1:-1] = np.asarray(mask, dtype=np.bool_)
+            return out.reshape(-1)
+
+        passable = np.stack([pad(layout.passable(loaded=False)), pad(layout.passable(True))])
+        stations = np.asarray(layout.station_cells).reshape(-1, 2)
+        pods = np.asarray(layout.pod_cells).reshape(-1, 2)
+        station_cells = (stations[:, 0] + 1) * wp + stations[:, 1] + 1
+        pod_cells = (pods[:, 0] + 1) * wp + pods[:, 1] + 1
+        targets = np.concatenate([pod_cells, station_cells]).astype(np.int64)
+        target_index = np.full(size, -1, dtype=np.int64)
+        target_index[targets] = np.arange(targets.size)
+        not_wall = passable[0].copy()
+        not_wall[station_cells] = True
+        offsets = np.array([dr * wp + dc for dr, dc in ACTION_DELTAS], dtype=np.int64)
+        distance = _distance_tables(passable, not_wall, targets, offsets)
+        zone, num_zones = _dead_end_zones(passable[1], station_cells, wp)
+        return cls(height, width, passable, target_index, distance, zone, num_zones, offsets)
+
+
+@numba.njit(cache=True)
+def _distance_tables(passable, not_wall, targets, offsets):  # pragma: no cover - compiled
+    """BFS backwards from every target, for both load states: ``[2, T, C]`` int32."""
+    size = passable.shape[1]
+    dist = np.full((2, targets.size, size), _INF, dtype=np.int32)
+    queue = np.empty(size, dtype=np.int64)
+    for load in range(2):
+        for t in range(targets.size):
+            goal = targets[t]
+            dist[load, t, goal] = 0
+            head, tail = 0, 1
+            queue[0] = goal
+            while head < tail:
+                u = queue[head]
+                head += 1
+                # u is entered on the way to the goal: it must be enterable (or be the goal)
+                if u != goal and not passable[load, u]:
+                    continue
+                for a in range(4):
+                    v = u + offsets[a]
+                    if not_wall[v] and dist[load, t, v] == _INF:
+                        dist[load, t, v] = dist[load, t, u] + 1
+                        queue[tail] = v
+                        tail += 1
+    return dist
+
+
+def _dead_end_zones(aisle: np.ndarray, station_cells: np.ndarray, wp: int):
+    """Zone id per padded cell (-1 outside zones) and the number of zones (see module doc)."""
+    size = aisle.size
+    steps = (-wp, 1, wp, -1)
+    degree = np.zeros(size, dtype=np.int64)
+    cells = np.flatnonzero(aisle)
+    for s in steps:
+        degree[cells] += aisle[cells + s]
+    # 2-core: peel cells of degree <= 1 until none is left
+    core = aisle.copy()
+    queue = deque(int(c) for c in cells if degree[c] <= 1)
+    while queue:
+        u = queue.popleft()
+        if not core[u]:
+            continue
+        core[u] = False
+        for s in steps:
+            v = u + s
+            if core[v]:
+                degree[v] -= 1
+                if degree[v] <= 1:
+                    queue.append(v)
+    # connected components of the non-core aisle cells
+    outside = aisle & ~core
+    comp = np.full(size, -1, dtype=np.int64)
+    touches_core: list[bool] = []
+    for start in np.flatnonzero(outside):
+        if comp[start] >= 0:
+            continue
+        label = len(touches_core)
+        comp[start] = label
+        stack, near_core = [int(start)], False
+        while stack:
+            u = stack.pop()
+            for s in steps:
+                v = u + s
+                near_core |= bool(core[v])
+                if outside[v] and comp[v] < 0:
+                    comp[v] = label
+                    stack.append(v)
+        # without any cycle (a tree of aisles) every component is a corridor: one loaded AGV
+        # per station-connected group is the only safe rule there
+        touches_core.append(near_core or not core.any())
+    # union-find: corridors (components touching the core) that end in one station merge, and
+    # the station joins them; pockets (reachable only through stations) stay zones of their own
+    parent = list(range(len(touches_core)))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    station_zone = {}
+    for st in station_cells.tolist():
+        corridors = {int(comp[st + s]) for s in steps if comp[st + s] >= 0}
+        corridors = [c for c in corridors if touches_core[c]]
+        for c in corridors[1:]:
+            parent[find(c)] = find(corridors[0])
+        if corridors:
+            station_zone[st] = corridors[0]
+    roots = sorted({find(c) for c in range(len(parent))})
+    renumber = {r: i for i, r in enumerate(roots)}
+    zone = np.full(size, -1, dtype=np.int64)
+    mask = comp >= 0
+    zone[mask] = [renumber[find(int(c))] for c in comp[mask]]
+    for st, c in station_zone.items():
+        zone[st] = renumber[find(c)]
+    return zone, len(roots)
+
+
+@numba.njit(cache=True, inline="always")
+def _uniform(rng, n):  # pragma: no cover - compiled
+    """xorshift64 step of env ``n``'s stream: a float in [0, 1)."""
+    x = rng[n]
+    x ^= x << np.uint64(13)
+    x ^= x >> np.uint64(7)
+    x ^= x << np.uint64(17)
+    rng[n] = x
+    return float(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True)
+def pibt_step(
+    cell,
+    target,
+    loaded,
+    idle,
+    priority,
+    top,
+    preference,
+    use_preference,
+    rng,
+    passable,
+    target_index,
+    distance,
+    zone,
+    num_zones,
+    offsets,
+):  # pragma: no cover - compiled
+    """One PIBT step for ``N`` envs of ``A`` agents; returns the actions int64 ``[N, A]``.
+
+    Args:
+        cell, target: int64 ``[N, A]`` padded flat cells of the agents and their targets.
+        loaded, idle: bool ``[N, A]``.
+        priority: float64 ``[N, A]`` (steps since the last goal plus a random offset in [0, 1)).
+        top: bool ``[N, A]``: agents that get top priority after zone agents (age fallback).
+        preference: float64 ``[N, A, 5]``: higher first; used where ``use_preference``.
+        use_preference: bool ``[N, A]``: order by the preference, then distance; else distance.
+        rng: uint64 ``[N]`` random streams (advanced in place: 5 draws per agent per step).
+        passable, target_index, distance, zone, num_zones, offsets: :class:`PIBTTables`.
+    """
+    n_envs, n_agents = cell.shape
+    size = passable.shape[1]
+    actions = np.full((n_envs, n_agents), STAY, dtype=np.int64)
+    occupant = np.full(size, -1, dtype=np.int64)  # agent in a cell now
+    reserved = np.full(size, -1, dtype=np.int64)  # agent in a cell next step
+    zone_count = np.zeros(max(num_zones, 1), dtype=np.int64)
+    zone_entrant = np.full(max(num_zones, 1), -1, dtype=np.int64)
+    order = np.empty((n_agents, 5), dtype=np.int64)
+    nxt = np.empty(n_agents, dtype=np.int64)
+    my_zone = np.empty(n_agents, dtype=np.int64)
+    key = np.empty(n_agents, dtype=np.float64)
+    stack_agent = np.empty(n_agents, dtype=np.int64)
+    stack_parent = np.empty(n_agents, dtype=np.int64)
+    stack_next = np.empty(n_agents, dtype=np.int64)  # next candidate rank to try
+    stack_zone = np.empty(n_agents, dtype=np.int64)  # zone the tried candidate enters, or -1
+    score = np.empty(5, dtype=np.float64)
+    second = np.empty(5, dtype=np.float64)
+    tie = np.empty(5, dtype=np.float64)
+    for n in range(n_envs):
+        # ---- per-agent candidate orders and priorities
+        for i in range(n_agents):
+            c = cell[n, i]
+            occupant[c] = i
+            nxt[i] = -1
+            z = zone[c] if loaded[n, i] else -1
+            my_zone[i] = z
+            if z >= 0:
+                zone_count[z] += 1
+            t = target_index[target[n, i]]
+            load = 1 if loaded[n, i] else 0
+            for a in range(5):
+                tie[a] = _uniform(rng, n)
+                v = c + offsets[a]
+                if idle[n, i] or t < 0:
+                    score[a] = 1.0 if a == STAY else 0.0
+                    second[a] = 0.0
+                else:
+                    score[a] = preference[n, i, a] if use_preference[n, i] else 0.0
+                    second[a] = -float(distance[load, t, v])
+            # insertion sort of the 5 actions: score, then second, then tie, all descending
+            for a in range(5):
+                order[i, a] = a
+            for a in range(1, 5):
+                b = a
+                while b > 0:
+                    x, y = order[i, b], order[i, b - 1]
+                    better = score[x] > score[y] or (
+                        score[x] == score[y]
+                        and (second[x] > second[y] or (second[x] == second[y] and tie[x] > tie[y]))
+                    )
+                    if not better:
+                        break
+                    order[i, b], order[i, b - 1] = y, x
+                    b -= 1
+            if idle[n, i]:
+                tier = -1.0
+            elif my_zone[i] >= 0:
+                tier = 2.0
+            elif top[n, i]:
+                tier = 1.0
+            else:
+                tier = 0.0
+            key[i] = tier * _TIER + priority[n, i]
+        agents = np.argsort(-key, kind="mergesort")
+        # ---- PIBT with an explicit stack (numba and deep recursion do not mix)
+        for root in agents:
+            if nxt[root] >= 0:
+                continue
+            depth = 0
+            stack_agent[0], stack_parent[0], stack_next[0], stack_zone[0] = root, -1, 0, -1
+            child_ok = False
+            returning = False
+            while depth >= 0:
+                i = stack_agent[depth]
+                if returning:
+                    returning = False
+                    if child_ok:
+                        depth -= 1
+                        returning = True
+                        continue
+                    # the pushed agent could not move: it stays in the cell we wanted
+                    if stack_zone[depth] >= 0:
+                        zone_entrant[stack_zone[depth]] = -1
+                    stack_zone[depth] = -1
+                c, tgt, parent = cell[n, i], target[n, i], stack_parent[depth]
+                pushed = False
+                found = False
+                while stack_next[depth] < 5:
+                    a = order[i, stack_next[depth]]
+                    stack_next[depth] += 1
+                    v = c + offsets[a]
+                    enter = -1
+                    if a != STAY:
+                        if v != tgt:
+                            if not passable[1 if loaded[n, i] else 0, v]:
+                                continue
+                            if loaded[n, i]:
+                                t = target_index[tgt]
+                                if t >= 0 and distance[1, t, v] >= _INF:
+                                    continue  # rule (a): the target would be unreachable
+                        if loaded[n, i]:
+                            z = zone[v]
+                            if z >= 0 and z != my_zone[i]:
+                                if zone_count[z] > 0 or zone_entrant[z] >= 0:
+                                    continue  # rule (b): the zone holds a loaded AGV already
+                                enter = z
+                    if reserved[v] >= 0:
+                        continue
+                    if parent >= 0 and v == cell[n, parent]:
+                        continue  # no swap with the agent that pushed us
+                    reserved[v] = i
+                    nxt[i] = v
+                    if enter >= 0:
+                        zone_entrant[enter] = i
+                    stack_zone[depth] = enter
+                    k = occupant[v]
+                    if k >= 0 and k != i and nxt[k] < 0:
+                        depth += 1
+                        stack_agent[depth], stack_parent[depth] = k, i
+                        stack_next[depth], stack_zone[depth] = 0, -1
+                        pushed = True
+                        break
+                    found = True
+                    break
+                if pushed:
+                    continue
+                if not found:
+                    # no candidate: stay (the own cell is always free for an unplanned agent)
+                    nxt[i] = c
+                    reserved[c] = i
+                child_ok = found
+                depth -= 1
+                returning = True
+        # ---- actions, and clean the per-env scratch
+        for i in range(n_agents):
+            c = cell[n, i]
+            for a in range(5):
+                if c + offsets[a] == nxt[i]:
+                    actions[n, i] = a
+                    break
+            occupant[c] = -1
+            reserved[nxt[i]] = -1
+            if my_zone[i] >= 0:
+                zone_count[my_zone[i]] = 0
+        for z in range(zone_entrant.size):
+            zone_entrant[z] = -1
+    return actions
+
+
+class PIBTPlanner:
+    """PIBT tables, per-env priority state and the kernel call, for torch batches.
+
+    The priority state (steps since each agent's last goal, a random offset per agent, a random
+    stream per env) follows the stream of observations it is called on: an env whose
+    ``job_steps`` is 0 starts afresh (full or partial resets), an agent whose ``goal_reached``
+    is set restarts its count. A different batch size restarts every env.
+
+    Args:
+        layout: a :class:`~sdqn_torchrl.envs.WarehouseLayout`.
+        seed: seed of the random offsets and tie breaks.
+
+    Examples:
+        >>> from sdqn_torchrl.envs import RMFSEnv
+        >>> env = RMFSEnv("paper", num_agvs=4, batch_size=[2], seed=0)
+        >>> planner = PIBTPlanner(env.layout, seed=0)
+        >>> td = env.reset()
+        >>> a = td["agents"]
+        >>> planner(a["position"], a["target"], a["loaded"], a["phase"], a["goal_reached"],
+        ...         td["job_steps"]).shape
+        torch.Size([2, 4])
+    """
+
+    def __init__(self, layout, seed: int = 0) -> None:
+        self.tables = PIBTTables.from_layout(layout)
+        self.seed = int(seed)
+        self._gen = np.random.default_rng(self.seed)
+        self._shape: tuple[int, int] | None = None
+
+    def _restart(self, rows: np.ndarray) -> None:
+        """Fresh priority state for envs ``rows``."""
+        k = int(rows.size)
+        if k == 0:
+            return
+        a = self._shape[1]
+        self.elapsed[rows] = 0
+        self.offset[rows] = self._gen.random((k, a))
+        self.rng[rows] = self._gen.integers(1, 2**63, size=k, dtype=np.uint64)
+
+    def __call__(
+        self,
+        position: torch.Tensor,
+        target: torch.Tensor,
+        loaded: torch.Tensor,
+        phase: torch.Tensor,
+        goal_reached: torch.Tensor | None,
+        job_steps: torch.Tensor | None,
+        preference: torch.Tensor | None = None,
+        age_fallback: int | None = None,
+    ) -> torch.Tensor:
+        """Actions int64 ``[*B, A]`` on ``position``'s device.
+
+        Args:
+            position, target: int ``[*B, A, 2]`` (row, col).
+            loaded: bool ``[*B, A(, 1)]``; phase: int ``[*B, A(, 1)]`` (3 = idle).
+            goal_reached: bool ``[*B, A(, 1)]``: agents that reached a target on the last step,
+                or ``None``.
+            job_steps: int ``[*B(, 1)]``: 0 marks a fresh job, or ``None``.
+            preference: float ``[*B, A, K]`` (``K`` = 4 or 5, higher first), or ``None`` for the
+                distance order. With ``K = 4`` "stay" ranks after every move.
+            age_fallback: agents more than this many steps past their last goal use the
+                distance order and get top priority (after loaded AGVs in zones).
+        """
+        lead = position.shape[:-2]
+        n_agents = position.shape[-2]
+        device = position.device
+        pos = position.reshape(-1, n_agents, 2).cpu().numpy().astype(np.int64)
+        n_envs = pos.shape[0]
+        wp = self.tables.width + 2
+        cell = (pos[..., 0] + 1) * wp + pos[..., 1] + 1
+        tgt = target.reshape(-1, n_agents, 2).cpu().numpy().astype(np.int64)
+        target_cell = (tgt[..., 0] + 1) * wp + tgt[..., 1] + 1
+        load = loaded.reshape(n_envs, n_agents).cpu().numpy().astype(np.bool_)
+        idle = phase.reshape(n_envs, n_agents).cpu().numpy() == 3
+        if self._shape != (n_envs, n_agents):
+            self._shape = (n_envs, n_agents)
+            self.elapsed = np.zeros((n_envs, n_agents), dtype=np.int64)
+            self.offset = np.zeros((n_envs, n_agents), dtype=np.float64)
+            self.rng = np.zeros(n_envs, dtype=np.uint64)
+            self._restart(np.arange(n_envs))
+        else:
+            self.elapsed += 1
+            if goal_reached is not None:
+                goal = goal_reached.reshape(n_envs, n_agents).cpu().numpy().astype(np.bool_)
+                self.elapsed[goal] = 0
+            if job_steps is not None:
+                fresh = job_steps.reshape(n_envs, -1)[:, 0].cpu().numpy() == 0
+                self._restart(np.flatnonzero(fresh))
+        if preference is None:
+            pref = np.zeros((n_envs, n_agents, 5), dtype=np.float64)
+            use = np.zeros((n_envs, n_agents), dtype=np.bool_)
+        else:
+            pref = preference.detach().reshape(n_envs, n_agents, -1).float().cpu().numpy()
+            pref = pref.astype(np.float64)
+            if pref.shape[-1] == 4:
+                pref = np.concatenate([pref, np.full((n_envs, n_agents, 1), -np.inf)], -1)
+            elif pref.shape[-1] != 5:
+                raise ValueError(
+                    f"PIBT preference must have 4 or 5 action values per agent, got "
+                    f"{pref.shape[-1]}"
+                )
+            use = np.ones((n_envs, n_agents), dtype=np.bool_)
+        top = np.zeros((n_envs, n_agents), dtype=np.bool_)
+        if age_fallback is not None:
+            top = self.elapsed > int(age_fallback)
+            use = use & ~top
+        t = self.tables
+        actions = pibt_step(
+            cell,
+            target_cell,
+            load,
+            idle,
+            self.elapsed + self.offset,
+            top,
+            pref,
+            use,
+            self.rng,
+            t.passable,
+            t.target_index,
+            t.distance,
+            t.zone,
+            t.num_zones,
+            t.offsets,
+        )
+        self.last_top = top
+        return torch.from_numpy(actions).to(device).reshape(*lead, n_agents)
