@@ -149,8 +149,12 @@ class EvalConfig:
     max_steps: int = 8_000
     seed: int = 12_345
     safety_filter: bool = False
-    # what replaces a colliding move: "stay" (the paper) or "best_safe" (best safe action)
+    # what replaces a colliding move: "stay" (the paper), "best_safe" (best safe action) or
+    # "pibt" (the CS-PIBT shield: PIBT with the network's action values as preferences)
     safety_fallback: str = "stay"
+    # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
+    # distance order and top priority (null: off)
+    pibt_age_fallback: int | None = None
 
 
 @dataclass

@@ -71,7 +71,14 @@ def make_env(
     )
     transforms = []
     if safety_filter:
-        transforms.append(SafetyFilter(fallback=cfg.eval.safety_fallback))
+        transforms.append(
+            SafetyFilter(
+                fallback=cfg.eval.safety_fallback,
+                pibt_age_fallback=cfg.eval.pibt_age_fallback,
+                pibt_seed=seed,
+                layout=base.layout,
+            )
+        )
     if collision_limit:
         transforms.append(CollisionAllowance(cfg.collision.limit, penalty=cfg.collision.penalty))
         if cfg.stall.steps > 0:

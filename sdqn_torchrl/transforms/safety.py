@@ -1,4 +1,4 @@
-"""The paper's deployment "action detection": replace colliding moves by "stay" before the step."""
+"""The paper's deployment "action detection" (colliding moves become "stay"), and the PIBT shield."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Binary, Categorical, Composite
 from torchrl.envs.transforms import Transform
 
-from sdqn_torchrl import _moves
+from sdqn_torchrl import _moves, _pibt
 from sdqn_torchrl._moves import STAY, resolve_conflicts
 from sdqn_torchrl.transforms._counter import count_spec, reset_count, with_state_entry
 
@@ -60,7 +60,26 @@ class SafetyFilter(Transform):
             a ``QValueActor``) that is safe given the others' moves, stay if none is. Why: after
             a stop a deterministic policy sees (almost) the same state and picks the same
             colliding move again, so one conversion error can freeze a single AGV for good.
-        action_value_key: per-action values ``[*B, A, K_policy]`` for ``fallback="best_safe"``.
+            ``"pibt"``: the CS-PIBT shield (Veerapaneni et al., ICAPS 2024): the joint action
+            is planned by the PIBT core (:mod:`sdqn_torchrl._pibt`, with the RMFS rules: no
+            stranding, dead-end zones) with each agent's candidate moves, stay included,
+            ordered by the policy's action values (``action_value_key``; without them: the
+            chosen action first, then distance-to-go). Conflicts are resolved by pushing
+            instead of stopping, so the network keeps control and PIBT only changes what it
+            must. ``override_key``/``count_key`` then count executed action != the network's
+            best legal action (busy agents only). Needs the layout (``layout=``, or taken from
+            the env this transform is appended to) and the env's target/loaded/phase/goal/
+            job-steps entries (``pibt_keys``).
+        action_value_key: per-action values ``[*B, A, K_policy]`` for ``fallback="best_safe"``
+            and ``"pibt"``.
+        pibt_age_fallback: with ``fallback="pibt"``: an agent more than this many steps past its
+            last goal uses the distance order and gets top priority (PIBT's progress guarantee;
+            NOTES section 7: K=25 made every prototype network finish every job). ``None``: off.
+        pibt_seed: seed of the shield's priority offsets and tie breaks.
+        layout: the :class:`~sdqn_torchrl.envs.WarehouseLayout` for ``fallback="pibt"``
+            (default: the parent env's ``layout``).
+        pibt_keys: the env's ``target``, ``loaded``, ``phase``, ``goal_reached`` and
+            ``job_steps`` keys (defaults: :class:`~sdqn_torchrl.envs.RMFSEnv`'s).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -90,12 +109,39 @@ class SafetyFilter(Transform):
         executed_action_key: NestedKey | None = None,
         fallback: str = "stay",
         action_value_key: NestedKey = ("agents", "action_value"),
+        pibt_age_fallback: int | None = None,
+        pibt_seed: int = 0,
+        layout=None,
+        pibt_keys: dict[str, NestedKey] | None = None,
     ) -> None:
-        if fallback not in ("stay", "best_safe"):
+        if fallback not in ("stay", "best_safe", "pibt"):
             raise ValueError(
-                f"SafetyFilter: fallback must be 'stay' (the paper) or 'best_safe', got {fallback!r}."
+                f"SafetyFilter: fallback must be 'stay' (the paper), 'best_safe' or 'pibt', got "
+                f"{fallback!r}."
+            )
+        if pibt_age_fallback is not None and int(pibt_age_fallback) < 0:
+            raise ValueError(
+                f"SafetyFilter: pibt_age_fallback must be >= 0 or None, got {pibt_age_fallback}."
             )
         self.fallback = fallback
+        self.pibt_age_fallback = None if pibt_age_fallback is None else int(pibt_age_fallback)
+        self.pibt_seed = int(pibt_seed)
+        self._layout = layout
+        self._planner = None
+        keys = {
+            "target": ("agents", "target"),
+            "loaded": ("agents", "loaded"),
+            "phase": ("agents", "phase"),
+            "goal_reached": ("agents", "goal_reached"),
+            "job_steps": "job_steps",
+        }
+        unknown = set(pibt_keys or {}) - set(keys)
+        if unknown:
+            raise ValueError(
+                f"SafetyFilter: unknown pibt_keys {sorted(unknown)}; allowed: {sorted(keys)}."
+            )
+        keys.update(pibt_keys or {})
+        self.pibt_keys = {name: unravel_key(key) for name, key in keys.items()}
         self.action_value_key = unravel_key(action_value_key)
         self.action_key = unravel_key(action_key)
         self.position_key = unravel_key(position_key)
@@ -154,11 +200,58 @@ class SafetyFilter(Transform):
             if self.missing_tolerance:
                 return tensordict
             raise KeyError(f"SafetyFilter: no {self.action_key!r} in the step input.")
+        if self.fallback == "pibt":
+            executed = self._inv_call_pibt(action, tensordict)
+            tensordict.set(self.action_key, executed)
+            return tensordict
         executed = self.safe_action(action, tensordict)
         # tensordict is the shallow copy the base env steps with (TransformedEnv._step -> inv)
         tensordict.set(self.action_key, executed)
         tensordict.set(self.override_key, (executed != action).unsqueeze(-1))
         return tensordict
+
+    def _inv_call_pibt(self, action: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
+        """The shield: the PIBT plan with the policy's values as preferences; sets the flags."""
+        if self._planner is None:
+            layout = self._layout
+            if layout is None:
+                parent = self.parent
+                base = getattr(parent, "base_env", parent)
+                layout = getattr(base, "layout", None)
+            if layout is None:
+                raise ValueError(
+                    "SafetyFilter(fallback='pibt') needs the warehouse layout: pass layout= or "
+                    "append the filter to an env that has a .layout (RMFSEnv)."
+                )
+            self._planner = _pibt.PIBTPlanner(layout, seed=self.pibt_seed)
+        keys = self.pibt_keys
+        values = tensordict.get(self.action_value_key, None)
+        if values is None:
+            # no values: the chosen action first, the distance order after it
+            preference = torch.nn.functional.one_hot(action, 5).float()
+            best = action
+        else:
+            preference = values
+            legal = tensordict.get(self.action_mask_key, None) if self.action_mask_key else None
+            scored = values.float()
+            if scored.shape[-1] == 4:
+                scored = torch.nn.functional.pad(scored, (0, 1), value=-torch.inf)
+            if legal is not None:
+                scored = torch.where(legal, scored, -torch.inf)
+            best = torch.where(torch.isinf(scored).all(-1), self.stay_action, scored.argmax(-1))
+        executed = self._planner(
+            tensordict.get(self.position_key),
+            tensordict.get(keys["target"]),
+            tensordict.get(keys["loaded"]),
+            tensordict.get(keys["phase"]),
+            tensordict.get(keys["goal_reached"], None),
+            tensordict.get(keys["job_steps"], None),
+            preference=preference,
+            age_fallback=self.pibt_age_fallback,
+        )
+        busy = tensordict.get(keys["phase"]).reshape(action.shape) != 3
+        tensordict.set(self.override_key, ((executed != best) & busy).unsqueeze(-1))
+        return executed
 
     def safe_action(self, action: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
         """The executed joint action ``[*B, A]``: ``action`` with every colliding move replaced."""
@@ -259,5 +352,6 @@ class SafetyFilter(Transform):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(action_key={self.action_key}, "
-            f"action_mask_key={self.action_mask_key}, stay_action={self.stay_action})"
+            f"action_mask_key={self.action_mask_key}, stay_action={self.stay_action}, "
+            f"fallback={self.fallback!r})"
         )
