@@ -200,7 +200,7 @@ def _dead_end_zones(aisle: np.ndarray, station_cells: np.ndarray, wp: int):
     return zone, len(roots)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _uniform(rng, n):  # pragma: no cover - compiled
     """xorshift64 step of env ``n``'s stream: a float in [0, 1)."""
     x = rng[n]
@@ -252,6 +252,7 @@ def pibt_step(
     nxt = np.empty(n_agents, dtype=np.int64)
     my_zone = np.empty(n_agents, dtype=np.int64)
     key = np.empty(n_agents, dtype=np.float64)
+    agents = np.empty(n_agents, dtype=np.int64)
     stack_agent = np.empty(n_agents, dtype=np.int64)
     stack_parent = np.empty(n_agents, dtype=np.int64)
     stack_next = np.empty(n_agents, dtype=np.int64)  # next candidate rank to try
@@ -304,7 +305,15 @@ def pibt_step(
             else:
                 tier = 0.0
             key[i] = tier * _TIER + priority[n, i]
-        agents = np.argsort(-key, kind="mergesort")
+        # agents by decreasing key: a stable insertion sort (A is small, and numba's generic
+        # argsort would add seconds to the compile time)
+        for i in range(n_agents):
+            agents[i] = i
+        for i in range(1, n_agents):
+            b = i
+            while b > 0 and key[agents[b]] > key[agents[b - 1]]:
+                agents[b], agents[b - 1] = agents[b - 1], agents[b]
+                b -= 1
         # ---- PIBT with an explicit stack (numba and deep recursion do not mix)
         for root in agents:
             if nxt[root] >= 0:

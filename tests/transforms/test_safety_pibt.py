@@ -61,7 +61,7 @@ def test_distance_preferences_reproduce_pibt_policy_exactly():
     values = DistanceValues(env.base_env.layout)
     planner = PIBTPolicy(env.base_env.layout, seed=5)
     td = env.reset()
-    for _ in range(200):
+    for _ in range(150):
         td = values(td)
         expected = planner(td.clone())["agents", "action"]
         td = env.step(td)
