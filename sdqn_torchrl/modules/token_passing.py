@@ -428,8 +428,9 @@ class TokenPassingPolicy(TensorDictModuleBase):
         horizon: longest plan in steps (the reservation table's time window); default
             ``8 * (H + W)``.
         max_expansions: search nodes per plan before giving up for this step.
-        device: device of the output actions (planning runs on the CPU).
-        position_key / target_key / loaded_key / phase_key / steps_key / out_key: the env's
+        device: accepted for symmetry with the other planners (the kernel runs on the CPU; the
+            actions are returned on the input's device).
+        position_key / target_key / loaded_key / phase_key / job_steps_key / out_key: the env's
             key names (defaults: :class:`~sdqn_torchrl.envs.RMFSEnv`).
 
     Examples:
@@ -451,7 +452,7 @@ class TokenPassingPolicy(TensorDictModuleBase):
         target_key: _NestedKey = ("agents", "target"),
         loaded_key: _NestedKey = ("agents", "loaded"),
         phase_key: _NestedKey = ("agents", "phase"),
-        steps_key: _NestedKey = "job_steps",
+        job_steps_key: _NestedKey = "job_steps",
         out_key: _NestedKey = ("agents", "action"),
     ) -> None:
         super().__init__()
@@ -465,13 +466,13 @@ class TokenPassingPolicy(TensorDictModuleBase):
         self.max_expansions = int(max_expansions)
         self.device = torch.device(device)
         self.position_key, self.target_key, self.loaded_key = position_key, target_key, loaded_key
-        self.phase_key, self.steps_key, self.out_key = phase_key, steps_key, out_key
+        self.phase_key, self.job_steps_key, self.out_key = phase_key, job_steps_key, out_key
         self.in_keys: Sequence[_NestedKey] = [
             position_key,
             target_key,
             loaded_key,
             phase_key,
-            steps_key,
+            job_steps_key,
         ]
         self.out_keys: Sequence[_NestedKey] = [out_key]
 
@@ -548,7 +549,7 @@ class TokenPassingPolicy(TensorDictModuleBase):
 
         loaded = tensordict.get(self.loaded_key).reshape(n, agents).cpu().numpy()
         phase = tensordict.get(self.phase_key).reshape(n, agents).cpu().numpy().astype(np.int32)
-        steps = tensordict.get(self.steps_key).reshape(n).cpu().numpy().astype(np.int32)
+        steps = tensordict.get(self.job_steps_key).reshape(n).cpu().numpy().astype(np.int32)
         if agents > 1 and self.horizon * 2 * self.layout.num_cells >= 2**31:
             raise ValueError("horizon * 2 * cells must stay below 2**31: lower horizon")
         s = self._ensure_state(n, agents)
@@ -561,6 +562,6 @@ class TokenPassingPolicy(TensorDictModuleBase):
             s["last_t"], s["retired"], self._seen, self._parent, self._stamp, self._heap_key,
             self._heap_val, self.max_expansions, action, self.stats,
         )  # fmt: skip
-        out = torch.from_numpy(action).to(self.device).reshape(*lead, agents)
+        out = torch.from_numpy(action).to(pos.device).reshape(*lead, agents)
         tensordict.set(self.out_key, out)
         return tensordict
