@@ -21,6 +21,7 @@ __all__ = [
     "PaperValueNet",
     "ShortestPathPolicy",
     "SpikingQNet",
+    "TokenPassingPolicy",
     "conversion_rate",
     "to_spiking_policy",
     "kaiming_init_",
@@ -34,4 +35,8 @@ def __getattr__(name: str):
         from sdqn_torchrl.modules.pibt import PIBTPolicy
 
         return PIBTPolicy
+    if name == "TokenPassingPolicy":  # numba too
+        from sdqn_torchrl.modules.token_passing import TokenPassingPolicy
+
+        return TokenPassingPolicy
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
