@@ -152,16 +152,27 @@ class AlgoConfig:
 
 @dataclass
 class EvalConfig:
-    """Greedy evaluation on fresh jobs, every ``every_frames`` frames."""
+    """Greedy evaluation on fresh jobs: validation jobs decide, test jobs report.
+
+    Job streams (``sdqn_torchrl/streams.py``): the validation jobs (``jobs`` of them, base seed
+    ``validation_seed``) are the periodic evaluation of ``eval.csv`` every ``every_frames``
+    frames and every decision taken on job metrics (keep-best ``policy_best.pt``, stopping
+    behaviour cloning); the test jobs (``test_jobs``, base seed ``test_seed``) are used only for
+    reported numbers (``sdqn-eval``, the pipeline's evaluate stage). ``seed`` is the removed
+    single seed of both: setting it fails with a message naming the two keys.
+    """
 
     every_frames: int = 20_000
-    jobs: int = 5  # fresh jobs (parallel warehouses)
+    jobs: int = 5  # validation jobs (parallel warehouses)
+    test_jobs: int = 10  # test jobs of the reported numbers
     # A job stops at whichever cap comes first: max_steps env steps, or max_agent_actions
     # actions summed over the AGVs that have a task (the paper's action length; its unfinished
     # 8-AGV run stops at ~18,000 of them, whatever the fleet size). null: no agent-action cap.
     max_steps: int = 8_000
     max_agent_actions: int | None = 18_000
-    seed: int = 12_345
+    validation_seed: int = 12_345
+    test_seed: int = 54_321
+    seed: int | None = None  # removed (selected and reported on the same jobs): an error if set
     safety_filter: bool = False
     # what replaces a colliding move: "stay" (the paper), "best_safe" (best safe action) or
     # "pibt" (the CS-PIBT shield: PIBT with the network's action values as preferences)
@@ -169,6 +180,7 @@ class EvalConfig:
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
+    output_suffix: str = ""  # sdqn-eval / evaluate stage writes evaluation<suffix>.json
 
 
 @dataclass
@@ -185,9 +197,13 @@ class CollectConfig:
     """Trajectory dataset of the trained policy (the SNN stage's states)."""
 
     num_states: int = 60_000
-    seed: int = 777  # neither the training nor the evaluation seed
+    seed: int = 777  # base seed of the "collect" job stream (sdqn_torchrl/streams.py)
     epsilon: float = 0.05
+    # the held-out split is by episode (whole trajectories on one side), drawn at collection
+    # time with split_seed and recorded in dataset.json; later stages refuse another fraction/seed
     heldout_fraction: float = 0.2
+    split_seed: int = 0
+    dedup: bool = False  # drop held-out states that also occur in the training split
 
 
 @dataclass
@@ -219,8 +235,10 @@ class ConvertConfig:
     sweep_scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0, 7.0])
     sweep_timesteps: list[int] = field(default_factory=lambda: [1, 2, 4, 8, 16, 32, 64, 128])
     sweep_spike_modes: list[str] = field(default_factory=lambda: ["multi", "single"])
-    sweep_states: int = 4_000  # held-out states used by the k / spike-mode sweeps
+    sweep_states: int = 4_000  # held-out states of the k / spike-mode sweeps and snn.json (0: all)
     sweep_timesteps_states: int = 1_000  # held-out states of the (costly) T sweep
+    # files conversion<suffix>.md/.csv, snn<suffix>.json, cr_vs_timesteps<suffix>.png
+    output_suffix: str = ""
 
 
 @dataclass
