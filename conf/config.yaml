@@ -9,6 +9,10 @@ defaults:
   - _self_
   - experiment: null
 
+# ANN forward passes of training in bf16 autocast where the hardware computes bf16 natively
+# (auto: CUDA, or a CPU with AMX / AVX-512-BF16), else fp32; or force fp32 / bf16.
+precision: auto
+
 hydra:
   run:
     dir: outputs/${experiment}/${now:%Y-%m-%d_%H-%M-%S}

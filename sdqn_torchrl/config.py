@@ -236,6 +236,10 @@ class TrainConfig:
     experiment: str = "custom"
     seed: int = 0
     device: str = "cpu"
+    # compute dtype of the ANN's forward passes in training (collection, updates, evaluation):
+    # "auto" (bf16 on CUDA or a CPU with AMX / AVX-512-BF16, else fp32), "fp32" or "bf16"
+    # (training/precision.py). Weights, optimizer state, targets and losses stay fp32.
+    precision: str = "auto"
     threads: int = 0  # torch threads (0: leave torch's default)
     checkpoint_every_frames: int = 50_000
     save_buffer: bool = False

@@ -488,15 +488,10 @@ class RMFSEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n, a, dev = self._num_envs, self.num_agvs, self.device
         action = tensordict.get(("agents", "action")).reshape(n, a).to(dev).long()
-        low, high = torch.aminmax(action)
-        if low.item() < 0 or high.item() > STAY:
-            raise ValueError(
-                f"('agents', 'action') must be in 0..{STAY} (up, right, down, left, stay), got "
-                f"values {action.unique().tolist()}"
-            )
+        # the static rules for all 5 moves were evaluated with the last observation; the gather
+        # is also the action range check, without a host sync per step (see _gather_move_ok)
+        valid = self._gather_move_ok(action)
         attempting = action != STAY
-        # the static rules for all 5 moves were evaluated with the last observation
-        valid = self._move_ok.gather(-1, action.unsqueeze(-1)).squeeze(-1)
         offset = self._offsets.take(action)
         desired = self._cell + offset
         moving = resolve_conflicts_flat(self._cell, desired, attempting & valid)
@@ -523,6 +518,27 @@ class RMFSEnv(EnvBase):
             },
             root={"done": done, "terminated": terminated, "truncated": truncated},
         )
+
+    def _gather_move_ok(self, action: torch.Tensor) -> torch.Tensor:
+        """``_move_ok`` at ``action`` ``[n, A]``; a clear error for actions outside ``0..4``.
+
+        No ``.item()`` on the hot path: on CPU the gather's own bounds check raises (and is
+        re-raised with the message below), on other devices ``torch._assert_async`` checks the
+        range without waiting for the device. (``_offsets.take`` afterwards would wrap a
+        negative action silently, so the check must come first.)
+        """
+        if action.device.type != "cpu":
+            torch._assert_async(
+                ((action >= 0) & (action <= STAY)).all(),
+                f"('agents', 'action') must be in 0..{STAY} (up, right, down, left, stay)",
+            )
+        try:
+            return self._move_ok.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        except RuntimeError as err:
+            raise ValueError(
+                f"('agents', 'action') must be in 0..{STAY} (up, right, down, left, stay), got "
+                f"values {action.unique().tolist()}"
+            ) from err
 
     def _advance_tasks(self, goal: torch.Tensor) -> None:
         """Leg ends: lift / deliver / put down the pod of every agent in ``goal`` ``[n, A]``.
@@ -571,6 +587,7 @@ class RMFSEnv(EnvBase):
         self._target_cell = self._padded_cell(self._target)
         phase = torch.where(lift, PHASE_TO_STATION, torch.where(at_station, PHASE_RETURN, phase))
         self._phase = self._phase.flatten().index_copy(0, agent, phase).view(n, a)
+        # a read on CPU, and only on steps with a goal: cheaper than assigning for no one
         if bool(drop.any()):
             need = torch.zeros(n * a, dtype=torch.bool, device=self.device)
             self._assign_tasks(need.index_fill(0, agent[drop], True).view(n, a))

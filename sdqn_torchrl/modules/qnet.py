@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 
 import torch
@@ -94,30 +95,69 @@ class _GridNet(nn.Module):
         self.in_channels = int(in_channels)
         self.grid_shape = (int(grid_shape[0]), int(grid_shape[1]))
 
+    #: compute dtype of the convolutions (``set_precision``); ``None``: fp32, no autocast
+    _autocast_dtype: torch.dtype | None = None
+    _channels_last: bool = False
+
     def _flatten_input(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Size]:
         if x.dim() < 3 or x.shape[-3] != self.in_channels:
             raise ValueError(
                 f"{type(self).__name__} expects input [..., {self.in_channels}, H, W], got shape "
                 f"{tuple(x.shape)}; check the encoder's channel list matches `in_channels`."
             )
-        if not torch.is_floating_point(x):
-            x = x.to(torch.get_default_dtype())
         lead = x.shape[:-3]
         flat = x.reshape(-1, *x.shape[-3:])
-        if getattr(self, "_channels_last", False):
-            flat = flat.contiguous(memory_format=torch.channels_last)
-        return flat, lead
+        # one copy per batch: bool planes go straight to the compute dtype and memory format
+        dtype = flat.dtype
+        if not torch.is_floating_point(flat):
+            dtype = self._autocast_dtype or torch.get_default_dtype()
+        fmt = torch.channels_last if self._channels_last else torch.preserve_format
+        return flat.to(dtype=dtype, memory_format=fmt), lead
+
+    def _autocast(self, device: torch.device):
+        if self._autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device.type, dtype=self._autocast_dtype)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         flat, lead = self._flatten_input(x)
-        out = self.net(flat)
-        return out.reshape(*lead, -1)
+        with self._autocast(flat.device):
+            out = self.net(flat)
+        return out.float().reshape(*lead, -1)
 
     def channels_last_(self) -> _GridNet:
-        """Store weights (and feed inputs) in ``channels_last``: ~1.3-3x faster convs on CPU."""
+        """Store weights (and feed inputs) in ``channels_last``: ~1.3x faster fp32 convs on CPU,
+        ~1.8x in bf16 (oneDNN's native layout; ``benchmarks/bench_training.py``)."""
         self.to(memory_format=torch.channels_last)
         self._channels_last = True
         return self
+
+    def set_precision(self, precision: str) -> _GridNet:
+        """Compute dtype of the forward pass: ``"fp32"`` or ``"bf16"`` (autocast).
+
+        Weights stay fp32 (autocast casts them per call) and the output is always fp32, so
+        losses, TD targets and priorities built on it are fp32. ``"auto"`` is resolved by
+        :func:`sdqn_torchrl.training.precision.resolve_precision`. A new network is fp32; a
+        state dict carries no precision.
+
+        Examples:
+            >>> import torch
+            >>> net = PaperQNet(5, 5).set_precision("bf16")
+            >>> net(torch.zeros(2, 5, 16, 16, dtype=torch.bool)).dtype
+            torch.float32
+        """
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(
+                f"precision must be 'fp32' or 'bf16' (resolve 'auto' with "
+                f"sdqn_torchrl.training.precision.resolve_precision), got {precision!r}"
+            )
+        self._autocast_dtype = torch.bfloat16 if precision == "bf16" else None
+        return self
+
+    @property
+    def precision(self) -> str:
+        """``"fp32"`` or ``"bf16"`` (see :meth:`set_precision`)."""
+        return "fp32" if self._autocast_dtype is None else "bf16"
 
 
 class PaperQNet(_GridNet):
@@ -209,9 +249,10 @@ class DuelingQNet(_GridNet):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         flat, lead = self._flatten_input(x)
-        features = self.net(flat)
-        value = self.value(features).flatten(1)
-        advantage = self.advantage(features).flatten(1)
+        with self._autocast(flat.device):
+            features = self.net(flat)
+            value = self.value(features).flatten(1).float()
+            advantage = self.advantage(features).flatten(1).float()
         q = value + advantage - advantage.mean(dim=-1, keepdim=True)
         return q.reshape(*lead, -1)
 

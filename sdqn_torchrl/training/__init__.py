@@ -19,11 +19,14 @@ from sdqn_torchrl.training.dqn import (
     train_dqn,
 )
 from sdqn_torchrl.training.env_factory import make_env, observation_channels
+from sdqn_torchrl.training.inference import InferencePolicy
 from sdqn_torchrl.training.policy_gradient import train_policy_gradient
+from sdqn_torchrl.training.precision import resolve_precision
 
 __all__ = [
     "CheckpointMismatchError",
     "ExpertLabeller",
+    "InferencePolicy",
     "agents_to_samples",
     "behaviour_cloning_step",
     "bias_free_copy",
@@ -35,6 +38,7 @@ __all__ = [
     "make_qvalue_actor",
     "margin_loss",
     "observation_channels",
+    "resolve_precision",
     "resolve_resume",
     "train_dqn",
     "train_policy_gradient",

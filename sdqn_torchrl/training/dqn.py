@@ -26,7 +26,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StopOnSignal
 from torchrl.collectors import Collector
@@ -44,6 +44,8 @@ from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import DuelingQNet, PaperQNet, ShortestPathPolicy
 from sdqn_torchrl.training.checkpointing import start_run_checkpointer
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
+from sdqn_torchrl.training.inference import InferencePolicy
+from sdqn_torchrl.training.precision import resolve_precision
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = [
@@ -365,6 +367,10 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     net = build_qnet(cfg, observation_channels(cfg), num_actions, layout.shape).to(device)
     if device.type == "cpu":
         net.channels_last_()
+    # bf16 autocast of every forward pass of this net (collection, updates, evaluation); its
+    # outputs, the targets, priorities, losses and the optimizer state stay fp32
+    precision = resolve_precision(getattr(cfg, "precision", "auto"), device)
+    net.set_precision(precision)
     actor = make_qvalue_actor(net, num_actions)
     flat_actor = make_qvalue_actor(net, num_actions, multi_agent=False)
     eps_start = float(algo.eps_start)
@@ -378,7 +384,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     modules: list[nn.Module] = [actor, egreedy]
     if algo.guided:
         modules.append(ExpertLabeller(layout, seed=cfg.seed, device=device))
-    policy = TensorDictSequential(*modules)
+    # collection runs without autograd bookkeeping at all (the collector only disables grad)
+    policy = InferencePolicy(*modules)
 
     loss_module, target_updater, optimizer = build_dqn_objective(algo, flat_actor)
     buffer = build_replay_buffer(algo, device)
@@ -402,7 +409,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         run_state=run_state,
         architecture=architecture,
         rng=GlobalRNGState(),
-        config=_config_dict(cfg),
+        config={**_config_dict(cfg), "resolved_precision": precision},
     )
     if cfg.save_buffer:
         checkpoint.register("replay_buffer", buffer)
@@ -529,6 +536,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             "bc_updates": run_state["bc_updates"],
             "wall_clock": round(run_state["wall_clock"], 1),
             "interrupted": stop.requested,
+            "precision": precision,
             "run_dir": str(run_dir),
         }
     )

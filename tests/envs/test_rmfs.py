@@ -55,6 +55,38 @@ def test_bad_arguments():
         env.step(td)
 
 
+@pytest.mark.parametrize("bad", [-1, 5, 7])
+def test_out_of_range_actions_raise_and_leave_the_state_alone(bad):
+    # the range check is the step's own gather (no host sync): it must still catch negative
+    # actions (which `take` would wrap) before any state changes, in a batch with good actions
+    env = RMFSEnv("paper", num_agvs=2, batch_size=[3], seed=0)
+    td = env.reset()
+    before = env._pos.clone()
+    action = torch.zeros(3, 2, dtype=torch.int64)
+    action[1, 1] = bad
+    td["agents", "action"] = action
+    with pytest.raises(ValueError, match=rf"must be in 0..4.*{bad}"):
+        env.step(td)
+    assert torch.equal(env._pos, before) and int(env._steps.sum()) == 0
+    td["agents", "action"] = torch.full((3, 2), 4)  # the env is still usable
+    assert env.step(td)["next", "agents", "position"].shape == (3, 2, 2)
+
+
+def test_step_makes_no_host_sync(monkeypatch):
+    # `.item()` per step was the action range check; the step must not call it any more
+    env = RMFSEnv("paper", num_agvs=2, batch_size=[4], seed=0)
+    td = env.reset()
+    td["agents", "action"] = torch.randint(5, (4, 2), generator=torch.Generator().manual_seed(0))
+
+    def no_item(self):
+        raise AssertionError("Tensor.item() called in RMFSEnv.step")
+
+    monkeypatch.setattr(torch.Tensor, "item", no_item)
+    for _ in range(3):
+        td = env.step(td)["next"].clone()
+        td["agents", "action"] = torch.full((4, 2), 4)
+
+
 def _step(env, td, actions):
     td["agents", "action"] = torch.tensor(actions).reshape(td["agents", "position"].shape[:-1])
     td = env.step(td)

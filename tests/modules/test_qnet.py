@@ -135,3 +135,40 @@ def test_dueling_shapes_and_aggregation():
     # mean-subtracted advantages: the mean Q over actions is the state value
     assert torch.allclose(q.reshape(6, 4).mean(-1, keepdim=True), value, atol=1e-5)
     assert DuelingQNet(5, 5, bias=False)(x).shape == (6, 5)
+
+
+@pytest.mark.parametrize("cls", [PaperQNet, DuelingQNet])
+def test_bf16_precision_keeps_fp32_weights_outputs_and_grads(cls):
+    torch.manual_seed(0)
+    net = cls(5, 5).channels_last_()
+    x = observations(32).bool()
+    ref = net(x).detach()
+    net.set_precision("bf16")
+    assert net.precision == "bf16"
+    q = net(x)
+    # the convolutions ran in bf16 (different values), the result is handed out as fp32
+    assert q.dtype == torch.float32 and not torch.equal(q, ref)
+    assert torch.allclose(q, ref, rtol=0.05, atol=0.05 * float(ref.abs().max()))
+    q.sum().backward()
+    assert all(p.dtype == torch.float32 and p.grad.dtype == torch.float32 for p in net.parameters())
+    # the state dict carries no precision: a fresh network from it computes in fp32
+    fresh = cls(5, 5).channels_last_()
+    fresh.load_state_dict(net.state_dict())
+    assert fresh.precision == "fp32" and torch.equal(fresh(x).detach(), ref)
+    assert torch.equal(net.set_precision("fp32")(x).detach(), ref)
+
+
+def test_set_precision_refuses_unresolved_or_unknown_values():
+    with pytest.raises(ValueError, match="resolve 'auto'"):
+        PaperQNet(5, 5).set_precision("auto")
+    with pytest.raises(ValueError, match="'fp32' or 'bf16'"):
+        PaperQNet(5, 5).set_precision("fp16")
+
+
+def test_bool_planes_are_converted_once_into_the_compute_layout():
+    net = PaperQNet(5, 5).channels_last_().set_precision("bf16")
+    flat, lead = net._flatten_input(torch.zeros(3, 2, 5, 16, 16, dtype=torch.bool))
+    assert lead == (3, 2) and flat.dtype == torch.bfloat16
+    assert flat.is_contiguous(memory_format=torch.channels_last)
+    plain, _ = PaperQNet(5, 5)._flatten_input(torch.zeros(4, 5, 16, 16, dtype=torch.bool))
+    assert plain.dtype == torch.float32 and plain.is_contiguous()

@@ -1,0 +1,81 @@
+"""The precision switch: resolution of ``auto`` and its effect on a DQN update."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from sdqn_torchrl.config import TrainConfig
+from sdqn_torchrl.training import precision as precision_mod
+from sdqn_torchrl.training.dqn import (
+    build_dqn_objective,
+    build_qnet,
+    build_replay_buffer,
+    dqn_update,
+    make_qvalue_actor,
+)
+from sdqn_torchrl.training.precision import _cpuinfo_flags, precision_dtype, resolve_precision
+
+
+def test_explicit_precisions_are_kept_and_bad_ones_refused():
+    assert resolve_precision("fp32", "cpu") == "fp32"
+    assert resolve_precision("bf16", "cpu") == "bf16"
+    with pytest.raises(ValueError, match="auto, fp32, bf16"):
+        resolve_precision("fp16")
+    assert precision_dtype("bf16") is torch.bfloat16
+    with pytest.raises(ValueError, match="resolved precision"):
+        precision_dtype("auto")
+
+
+@pytest.mark.parametrize("fast, expected", [(True, "bf16"), (False, "fp32")])
+def test_auto_follows_the_cpu_flags(monkeypatch, fast, expected):
+    monkeypatch.setattr(precision_mod, "cpu_has_fast_bf16", lambda: fast)
+    assert resolve_precision("auto", "cpu") == expected
+
+
+def test_cpuinfo_flags_are_parsed(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx512f amx_bf16 amx_tile\nbugs\t: x\n")
+    assert {"amx_bf16", "avx512f"} <= _cpuinfo_flags(info)
+    assert _cpuinfo_flags(tmp_path / "missing") is None
+
+
+def test_bf16_dqn_update_keeps_master_weights_optimizer_and_priorities_fp32():
+    torch.manual_seed(0)
+    cfg = TrainConfig()
+    net = build_qnet(cfg, 5, 5, (16, 16)).channels_last_().set_precision("bf16")
+    buffer = build_replay_buffer(cfg.algo, "cpu")
+    n = 256
+    g = torch.Generator().manual_seed(0)
+    buffer.extend(
+        TensorDict(
+            {
+                "observation": torch.rand(n, 5, 16, 16, generator=g) < 0.05,
+                "action": torch.randint(5, (n,), generator=g),
+                ("next", "observation"): torch.rand(n, 5, 16, 16, generator=g) < 0.05,
+                ("next", "reward"): torch.randn(n, 1, generator=g),
+                ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+                ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+            },
+            [n],
+        )
+    )
+    loss_module, target, optimizer = build_dqn_objective(
+        cfg.algo, make_qvalue_actor(net, 5, multi_agent=False)
+    )
+    before = [p.detach().clone() for p in net.parameters()]
+    sample = buffer.sample(64)
+    loss_td = dqn_update(sample, cfg.algo, net, loss_module, optimizer, target, buffer)
+    assert loss_td["loss"].dtype == torch.float32 and torch.isfinite(loss_td["loss"])
+    assert sample["td_error"].dtype == torch.float32
+    assert all(p.dtype == torch.float32 for p in net.parameters())
+    assert any(not torch.equal(p, b) for p, b in zip(net.parameters(), before))
+    state = [s for group in optimizer.state.values() for s in group.values() if s.ndim]
+    assert state and all(s.dtype == torch.float32 for s in state)
+    # the priorities written back are this sample's fp32 TD errors (last write wins on repeats)
+    written = {int(i): float(e) for i, e in zip(sample["index"], sample["td_error"].flatten())}
+    sampler = buffer.sampler
+    for index, error in written.items():
+        expected = (error + sampler._eps) ** sampler._alpha
+        assert sampler._sum_tree[index] == pytest.approx(expected, rel=1e-5)
