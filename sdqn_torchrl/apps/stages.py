@@ -20,6 +20,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from sdqn_torchrl._io import atomic_write_text
 from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
 
 
@@ -88,7 +89,7 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> str:
     if cfg.export.enabled:
         stages.stage_export(cfg, run_dir)
     table = stages.summary_table(run_dir)
-    (run_dir / "pipeline_summary.md").write_text(table)
+    atomic_write_text(run_dir / "pipeline_summary.md", table)
     return table
 
 

@@ -15,6 +15,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from sdqn_torchrl._io import atomic_write_json
 from sdqn_torchrl.training.env_factory import make_env
 
 __all__ = ["collect_trajectories", "dataset_settings", "load_trajectories"]
@@ -77,9 +78,12 @@ def collect_trajectories(
     data = torch.cat(chunks)[:num_states]
     if out_dir is not None:
         out_dir = Path(out_dir)
+        # dataset.json is the completion marker: gone while the states are (re)written, written
+        # atomically after them, so a killed collection is never taken for a finished one
+        (out_dir / "dataset.json").unlink(missing_ok=True)
         data.memmap_(out_dir / "states")
         settings = dataset_settings(cfg, num_states=len(data), seed=seed, epsilon=epsilon)
-        (out_dir / "dataset.json").write_text(json.dumps(settings, indent=2))
+        atomic_write_json(out_dir / "dataset.json", settings)
     return data
 
 

@@ -16,7 +16,6 @@ alone. Artefacts::
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,13 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from sdqn_torchrl._io import (
+    atomic_savefig,
+    atomic_torch_save,
+    atomic_write_csv,
+    atomic_write_json,
+    atomic_write_text,
+)
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.modules.snn import SpikingQNet, conversion_rate, to_spiking_policy
@@ -168,11 +174,11 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             device=cfg.device,
             progress=cfg.progress,
         )
-    torch.save(
+    atomic_torch_save(
         {"state_dict": student.state_dict(), "architecture": student.architecture()},
         run_dir / "student.pt",
     )
-    (run_dir / "distill.json").write_text(json.dumps(report, indent=2, default=float))
+    atomic_write_json(run_dir / "distill.json", report, default=float)
     return report
 
 
@@ -247,12 +253,9 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
         "conversion_rate": cr,
         "states": len(states),
     }
-    (run_dir / "snn.json").write_text(json.dumps(settings, indent=2))
-    with (run_dir / "conversion.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    (run_dir / "conversion.md").write_text(_conversion_markdown(rows, cfg))
+    atomic_write_csv(run_dir / "conversion.csv", rows, fieldnames=list(rows[0]))
+    atomic_write_text(run_dir / "conversion.md", _conversion_markdown(rows, cfg))
+    atomic_write_json(run_dir / "snn.json", settings)  # last: marks the stage complete
     _plot_cr(rows, run_dir / "cr_vs_timesteps.png")
     return settings
 
@@ -307,7 +310,7 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
             **metrics.summary(),
             "jobs_detail": metrics.to_dict(),
         }
-    path.write_text(json.dumps(results, indent=2, default=float))
+    atomic_write_json(path, results, default=float)
     return results
 
 
@@ -323,7 +326,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     states = heldout["observation"][: cfg.convert.sweep_states].float()
     input_shape = tuple(states.shape[1:])
     report = export.speck_report(snn, input_shape=input_shape)
-    (out / "speck_report.md").write_text(report.to_markdown())
+    atomic_write_text(out / "speck_report.md", report.to_markdown())
     result: dict[str, Any] = {"speck_verdict": report.verdict, "speck_mapping": report.mapping}
     chip_net = export.discretize_for_speck(snn, input_shape=input_shape)
     with torch.no_grad():
@@ -340,7 +343,9 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     energy = export.energy_report(
         teacher, snn, states[: cfg.export.energy_states], label=f"{cfg.env.num_agvs} AGV"
     )
-    (out / "energy.md").write_text(energy.to_markdown())  # includes the paper's Table III apart
+    atomic_write_text(
+        out / "energy.md", energy.to_markdown()
+    )  # includes the paper's Table III apart
     result["energy"] = energy.to_dict() if hasattr(energy, "to_dict") else str(energy)
     status = export.samna_status()
     result["samna"] = status.message()
@@ -352,7 +357,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
             out_dir=out / "speck",
             deploy=True,
         )
-    (out / "export.json").write_text(json.dumps(result, indent=2, default=str))
+    atomic_write_json(out / "export.json", result, default=str)
     return result
 
 
@@ -412,7 +417,7 @@ def _plot_cr(rows: list[dict], path: Path) -> None:
     ax.set_ylim(0, 1.02)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
