@@ -41,6 +41,8 @@ class EnvConfig:
     goal_reward: float = 1.0
     collision_reward: float = -1.0
     station_assignment: str = "random"
+    # mask moves that strand a loaded AGV (its target unreachable): our extension of the paper
+    mask_stranding: bool = True
 
 
 @dataclass
@@ -78,6 +80,10 @@ class EncoderConfig:
         default_factory=lambda: ["position", "last_position", "target", "loaded", "others"]
     )
     pod_map: bool = False  # extra plane with the pods on their spots (off in the paper)
+    # fleet planes (off in the paper; BinaryMapEncoder.FLEET_CHANNELS), appended after pod_map
+    others_loaded: bool = False  # cells of the other loaded AGVs
+    others_targets: bool = False  # targets of the other busy AGVs
+    higher_priority: bool = False  # other busy AGVs with more steps since their last goal
 
 
 @dataclass
@@ -129,6 +135,12 @@ class AlgoConfig:
     margin_weight: float = 0.0  # DQfD large-margin loss on expert samples (0: off)
     margin: float = 0.8
     demo_batch_fraction: float = 0.25  # share of each batch drawn from the expert buffer
+    # who labels the visited states (training/guided.py TEACHERS): "shortest_path" | "pibt"
+    teacher: str = "shortest_path"
+    # the shield the DAgger rollouts execute through: "none" | "stay" | "best_safe" | "pibt"
+    dagger_shield: str = "none"
+    dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
+    bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
     # policy-gradient baselines (ppo, a2c)
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.01
@@ -144,7 +156,11 @@ class EvalConfig:
 
     every_frames: int = 20_000
     jobs: int = 5  # fresh jobs (parallel warehouses)
+    # A job stops at whichever cap comes first: max_steps env steps, or max_agent_actions
+    # actions summed over the AGVs that have a task (the paper's action length; its unfinished
+    # 8-AGV run stops at ~18,000 of them, whatever the fleet size). null: no agent-action cap.
     max_steps: int = 8_000
+    max_agent_actions: int | None = 18_000
     seed: int = 12_345
     safety_filter: bool = False
     # what replaces a colliding move: "stay" (the paper) or "best_safe" (best safe action)
