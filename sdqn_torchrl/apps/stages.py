@@ -21,18 +21,18 @@ import hydra
 from omegaconf import DictConfig
 
 from sdqn_torchrl._io import atomic_write_text
-from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
+from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
 
 
 def _source(cfg: DictConfig) -> Path:
     if not cfg.source:
-        raise SystemExit(
+        raise ValueError(
             "source=<run directory> is required: the directory written by sdqn-train or "
             "sdqn-pipeline whose artefacts this stage reads (e.g. outputs/quickstart/<date>)"
         )
     path = Path(cfg.source).resolve()
     if not path.is_dir():
-        raise SystemExit(f"source={cfg.source!r} is not a directory")
+        raise ValueError(f"source={cfg.source!r} is not a directory")
     return path
 
 
@@ -41,6 +41,7 @@ def _print(result) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-distill")
 def distill_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_collect, stage_distill
 
@@ -51,6 +52,7 @@ def distill_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-convert")
 def convert_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_convert
 
@@ -60,6 +62,7 @@ def convert_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-eval")
 def evaluate_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_evaluate
 
@@ -68,6 +71,7 @@ def evaluate_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-export")
 def export_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_export
 
@@ -94,6 +98,7 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> str:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-pipeline")
 def pipeline_main(cfg: DictConfig) -> None:
     run_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
     table = run_pipeline(cfg, run_dir)

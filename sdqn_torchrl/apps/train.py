@@ -16,7 +16,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
+from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
 
 
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
@@ -33,6 +33,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-train")
 def main(cfg: DictConfig) -> float:
     # resuming continues the original run directory (and its eval.csv / curve)
     run_dir = Path(cfg.resume).resolve() if cfg.resume else output_dir()
