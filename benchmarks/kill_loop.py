@@ -30,8 +30,16 @@ def main() -> None:
     args = parser.parse_args()
     rng = random.Random(args.seed)
     work = Path(tempfile.mkdtemp(prefix="kill-loop-"))
-    expected = {s: reference_frames(s, work / s) for s in ("dqn", "bc")}
+    expected, seconds = {}, {}
+    for s in ("dqn", "bc"):
+        started = time.perf_counter()
+        expected[s] = reference_frames(s, work / s)
+        seconds[s] = time.perf_counter() - started
+    print(f"uninterrupted runs: {seconds} s; eval rows at frames {expected}", flush=True)
     lines = [
+        f"Command: `python benchmarks/kill_loop.py {' '.join(sys.argv[1:])}`; uninterrupted "
+        f"runs took {seconds['dqn']:.0f} s (DQN) and {seconds['bc']:.0f} s (BC) here.",
+        "",
         "| round | scenario | kill | outcome | seconds |",
         "|---|---|---|---|---|",
     ]
@@ -46,7 +54,9 @@ def main() -> None:
                     work / scenario,
                     expected[scenario],
                     kill_in_save=rng.randint(1, 3) if in_save else None,
-                    delay=0.0 if in_save else rng.uniform(5.0, 20.0),
+                    # a random moment in the second half of an uninterrupted run's duration
+                    # (the first half is mostly interpreter start-up and imports)
+                    delay=0.0 if in_save else rng.uniform(0.5, 1.0) * seconds[scenario],
                 )
                 outcome = "pass"
                 passed += 1

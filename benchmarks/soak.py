@@ -124,7 +124,10 @@ def soak_train(minutes: float, sample_seconds: float, args: list[str]):
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
-        cmd, env=env, stdout=subprocess.DEVNULL, stderr=open(run_dir / "stderr.log", "w")
+        cmd,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=open(run_dir / "stderr.log", "w"),  # noqa: SIM115 (lives as long as the run)
     )
     started = time.perf_counter()
     samples = []

@@ -17,7 +17,6 @@ whole batch with tensor operations (no loop over environments or agents).
 
 from __future__ import annotations
 
-import torch
 from tensordict import TensorDictBase
 
 from sdqn_torchrl.envs.layout import POD, STATION, WarehouseLayout
