@@ -35,6 +35,11 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 @user_errors("sdqn-train")
 def main(cfg: DictConfig) -> float:
+    if cfg.resume and not Path(cfg.resume).exists():  # before anything creates it
+        raise ValueError(
+            f"resume={cfg.resume!r} does not exist: pass a run directory written by sdqn-train, "
+            "its checkpoints/ folder, or one checkpoint inside it"
+        )
     # resuming continues the original run directory (and its eval.csv / curve)
     run_dir = Path(cfg.resume).resolve() if cfg.resume else output_dir()
     if cfg.resume and run_dir.name == "checkpoints":

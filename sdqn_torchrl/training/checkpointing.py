@@ -197,7 +197,7 @@ def resolve_resume(path: str | Path, quarantine: bool = False) -> Path:
         return resolve_checkpoint_path(path)
     except Exception as err:  # torchrl raises various errors on empty / foreign folders
         raise CheckpointMismatchError(
-            f"no readable checkpoint under {str(path)!r}: {err}. Pass a run directory written "
+            f"no readable checkpoint under {str(path)!r}: {str(err).rstrip('.')}. Pass a run directory written "
             f"by sdqn-train, its checkpoints/ folder, or one checkpoint inside it."
         ) from err
 

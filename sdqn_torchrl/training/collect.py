@@ -123,7 +123,13 @@ def load_trajectories(path: str | Path, expect: dict[str, Any] | None = None) ->
         )
     if expect is not None:
         meta_file = folder.parent / "dataset.json"
-        recorded = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+        if not meta_file.is_file():
+            raise ValueError(
+                f"the trajectory dataset at {str(folder.parent)!r} has no dataset.json: its "
+                "collection did not finish (dataset.json is written last). Delete the folder "
+                "to collect it again."
+            )
+        recorded = json.loads(meta_file.read_text())
         wrong = {
             key: (recorded.get(key), want)
             for key, want in expect.items()

@@ -324,6 +324,8 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     """Speck compatibility, 8-bit discretisation CR, NIR round trip and energy estimates."""
     from sdqn_torchrl import export
 
+    if cfg.export.deploy:  # fail before the report work, not after it
+        export.require_real_samna()
     out = run_dir / "export"
     out.mkdir(exist_ok=True)
     teacher = load_qnet(cfg, run_dir / "policy.pt")
