@@ -5,7 +5,7 @@ random save number, via the ``SDQN_FAULT_KILL_IN_SAVE`` hook) or after a random 
 it and checks ``eval.csv`` against an uninterrupted run (no duplicated or missing rows), the
 learning curve, the final policy and that no temporaries are left behind.
 
-    python benchmarks/kill_loop.py --rounds 20 --out results/kill_loop.md
+    python benchmarks/kill_loop.py --rounds 10 --out results/kill_loop.md   # 20 kill-resume runs
 """
 
 from __future__ import annotations
@@ -65,6 +65,8 @@ def main() -> None:
             row = f"| {r} | {scenario} | {how} | {outcome} | {time.perf_counter() - started:.0f} |"
             print(row, flush=True)
             lines.append(row)
+            if args.out:  # as it goes: a long loop stopped early keeps its rows
+                args.out.write_text("\n".join(lines) + "\n")
     total = 2 * args.rounds
     lines.append(f"\n{passed}/{total} kill-and-resume runs passed ({args.rounds} rounds in a row).")
     print(lines[-1])
