@@ -66,26 +66,32 @@ class WarehouseLayout:
     @classmethod
     def from_ascii(cls, text: str, name: str = "custom", validate: bool = True) -> WarehouseLayout:
         """Parse a map (see :data:`LEGEND`); raises :class:`LayoutError` naming the bad row/cell."""
-        rows = [
-            line.strip()
-            for line in text.splitlines()
+        numbered = [
+            (number, line.strip())
+            for number, line in enumerate(text.splitlines(), start=1)
             if line.strip() and not line.strip().startswith("# ")
         ]
-        if not rows:
+        if not numbered:
             raise LayoutError(f"layout {name!r} is empty: give one line of cells per grid row")
-        width = len(rows[0])
+        rows = [row for _, row in numbered]
+        # the most common row length (the first row's on a tie), so that the odd row is named
+        lengths = [len(row) for row in rows]
+        width = max(dict.fromkeys(lengths), key=lengths.count)
         cells, starts = [], []
-        for r, row in enumerate(rows):
+        for r, (number, row) in enumerate(numbered):
+            # grid rows skip comments and blank lines: name the text line too when it differs
+            where = f"row {r}" + (f" (line {number})" if number != r + 1 else "")
             if len(row) != width:
                 raise LayoutError(
-                    f"layout {name!r} is not rectangular: row {r} has {len(row)} cells, row 0 has "
-                    f"{width}; every row must have the same number of characters"
+                    f"layout {name!r} is not rectangular: {where} has {len(row)} cells, the other "
+                    f"rows have {width}; every row must have the same number of characters "
+                    "(spaces at the start or end of a line are ignored)"
                 )
             codes = []
             for c, ch in enumerate(row):
                 if ch not in LEGEND:
                     raise LayoutError(
-                        f"layout {name!r}: unknown character {ch!r} at row {r}, column {c}; "
+                        f"layout {name!r}: unknown character {ch!r} at {where}, column {c}; "
                         f"allowed: {', '.join(repr(k) for k in LEGEND)} (legend: . aisle, @ AGV "
                         f"start, P pod spot, S picking station, # wall)"
                     )
@@ -401,6 +407,11 @@ class WarehouseLayout:
         if self.num_stations == 0:
             raise LayoutError(
                 f"layout {self.name!r} has no picking station ('S'): add at least one"
+            )
+        if not bool((self.grid == AISLE).any()):
+            raise LayoutError(
+                f"layout {self.name!r} has no aisle cell ('.' or '@'): AGVs drive on aisles, "
+                f"add some next to the pod spots and stations"
             )
         for r, c in self.start_cells:
             if int(self.grid[r, c]) != AISLE:
