@@ -171,6 +171,15 @@ def main() -> None:
         help="overrides of the training run",
     )
     parser.add_argument("--skip-env", action="store_true")
+    parser.add_argument(
+        "--configs", nargs="*", default=["paper", "large"], help="layouts of the env soak"
+    )
+    parser.add_argument(
+        "--policies",
+        nargs="*",
+        default=["random", "random+filter", "shortest_path+filter"],
+        help="policies of the env soak, in this order",
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -200,10 +209,10 @@ def main() -> None:
             "seconds | RSS start / end (MB) | RSS slope (MB per 1e6 agent-steps) |",
             "|---|---|---|---|---|---|---|---|---|---|",
         ]
-        configs = [("paper", 8, 256), ("large", 32, 64)]
-        policies = ["random", "random+filter", "shortest_path+filter"]
-        for layout, agvs, envs in configs:
-            for policy in policies:
+        configs = {"paper": (8, 256), "large": (32, 64)}
+        for layout in args.configs:
+            agvs, envs = configs[layout]
+            for policy in args.policies:
                 r = soak_env(layout, agvs, envs, policy, int(args.agent_steps))
                 row = (
                     f"| {layout} | {agvs} | {envs} | {policy} | {r['agent_steps']:,} | "
@@ -214,6 +223,9 @@ def main() -> None:
                 if r["violations"]:
                     print("   ", r["detail"], flush=True)
                 lines.append(row)
+                if args.out:  # as it goes: a long soak stopped early keeps its rows
+                    args.out.parent.mkdir(parents=True, exist_ok=True)
+                    args.out.write_text("\n".join(lines) + "\n")
         lines += [
             "",
             f"Invariants checked on every transition: {', '.join(INVARIANTS)} "
