@@ -20,7 +20,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
+from sdqn_torchrl._io import atomic_write_text
+from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
 
 
 def _threads(cfg: DictConfig) -> None:
@@ -35,13 +36,13 @@ def _threads(cfg: DictConfig) -> None:
 def _source(cfg: DictConfig) -> Path:
     _threads(cfg)
     if not cfg.source:
-        raise SystemExit(
+        raise ValueError(
             "source=<run directory> is required: the directory written by sdqn-train or "
             "sdqn-pipeline whose artefacts this stage reads (e.g. outputs/quickstart/<date>)"
         )
     path = Path(cfg.source).resolve()
     if not path.is_dir():
-        raise SystemExit(f"source={cfg.source!r} is not a directory")
+        raise ValueError(f"source={cfg.source!r} is not a directory")
     return path
 
 
@@ -50,6 +51,7 @@ def _print(result) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-distill")
 def distill_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_collect, stage_distill
 
@@ -60,6 +62,7 @@ def distill_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-convert")
 def convert_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_convert
 
@@ -69,6 +72,7 @@ def convert_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-eval")
 def evaluate_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_evaluate
 
@@ -77,6 +81,7 @@ def evaluate_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-export")
 def export_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_export
 
@@ -98,11 +103,12 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> str:
     if cfg.export.enabled:
         stages.stage_export(cfg, run_dir)
     table = stages.summary_table(run_dir)
-    (run_dir / "pipeline_summary.md").write_text(table)
+    atomic_write_text(run_dir / "pipeline_summary.md", table)
     return table
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-pipeline")
 def pipeline_main(cfg: DictConfig) -> None:
     _threads(cfg)
     run_dir = Path(cfg.source).resolve() if cfg.source else output_dir()

@@ -16,6 +16,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from sdqn_torchrl._io import atomic_write_json
 from sdqn_torchrl.training.env_factory import make_env
 
 __all__ = [
@@ -129,11 +130,14 @@ def collect_trajectories(
     )
     if out_dir is not None:
         out_dir = Path(out_dir)
+        # dataset.json is the completion marker: gone while the states are (re)written, written
+        # atomically after them, so a killed collection is never taken for a finished one
+        (out_dir / "dataset.json").unlink(missing_ok=True)
         data.memmap_(out_dir / "states")
         settings = dataset_settings(cfg, num_states=len(data), seed=seed, epsilon=epsilon)
         settings["job_stream"] = {"stream": "collect", "env_seed": stream_seed("collect", seed)}
         settings["split"] = info
-        (out_dir / "dataset.json").write_text(json.dumps(settings, indent=2))
+        atomic_write_json(out_dir / "dataset.json", settings)
     return data
 
 
@@ -248,7 +252,13 @@ def load_trajectories(path: str | Path, expect: dict[str, Any] | None = None) ->
         )
     if expect is not None:
         meta_file = folder.parent / "dataset.json"
-        recorded = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+        if not meta_file.is_file():
+            raise ValueError(
+                f"the trajectory dataset at {str(folder.parent)!r} has no dataset.json: its "
+                "collection did not finish (dataset.json is written last). Delete the folder "
+                "to collect it again."
+            )
+        recorded = json.loads(meta_file.read_text())
         wrong = {
             key: (recorded.get(key), want)
             for key, want in expect.items()

@@ -16,7 +16,6 @@ alone. Artefacts::
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 from pathlib import Path
@@ -26,6 +25,13 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from sdqn_torchrl._io import (
+    atomic_savefig,
+    atomic_torch_save,
+    atomic_write_csv,
+    atomic_write_json,
+    atomic_write_text,
+)
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.modules.snn import SpikingQNet, conversion_stats, to_spiking_policy
@@ -259,7 +265,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         "summary": describe_lineage({"stages": stages, "init_from": parent}),
     }
     report["lineage"] = lineage
-    torch.save(
+    atomic_torch_save(
         {
             "state_dict": student.state_dict(),
             "architecture": student.architecture(),
@@ -267,7 +273,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         },
         student_path,
     )
-    (run_dir / "distill.json").write_text(json.dumps(report, indent=2, default=float))
+    atomic_write_json(run_dir / "distill.json", report, default=float)
     return report
 
 
@@ -383,17 +389,14 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
         "states": len(states),
         "states_from": "held-out episodes of the by-episode split (dataset.json)",
     }
-    (run_dir / f"snn{suffix}.json").write_text(json.dumps(settings, indent=2))
     if rows:
-        with (run_dir / f"conversion{suffix}.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-        (run_dir / f"conversion{suffix}.md").write_text(
-            _conversion_markdown(rows, cfg, len(states))
+        atomic_write_csv(run_dir / f"conversion{suffix}.csv", rows, fieldnames=list(rows[0]))
+        atomic_write_text(
+            run_dir / f"conversion{suffix}.md", _conversion_markdown(rows, cfg, len(states))
         )
         if any(r["sweep"] == "timesteps" for r in rows):
             _plot_cr(rows, run_dir / f"cr_vs_timesteps{suffix}.png")
+    atomic_write_json(run_dir / f"snn{suffix}.json", settings)  # last: marks the stage complete
     return settings
 
 
@@ -467,7 +470,7 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
             **metrics.summary(),
             "jobs_detail": metrics.to_dict(),
         }
-    path.write_text(json.dumps(results, indent=2, default=float))
+    atomic_write_json(path, results, default=float)
     return results
 
 
@@ -475,6 +478,8 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     """Speck compatibility, 8-bit discretisation CR, NIR round trip and energy estimates."""
     from sdqn_torchrl import export
 
+    if cfg.export.deploy:  # fail before the report work, not after it
+        export.require_real_samna()
     out = run_dir / "export"
     out.mkdir(exist_ok=True)
     teacher = load_qnet(cfg, run_dir / "policy.pt")
@@ -484,7 +489,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     states = heldout["observation"][: n_states if n_states > 0 else len(heldout)].float()
     input_shape = tuple(states.shape[1:])
     report = export.speck_report(snn, input_shape=input_shape)
-    (out / "speck_report.md").write_text(report.to_markdown())
+    atomic_write_text(out / "speck_report.md", report.to_markdown())
     result: dict[str, Any] = {"speck_verdict": report.verdict, "speck_mapping": report.mapping}
     chip_net = export.discretize_for_speck(snn, input_shape=input_shape)
     with torch.no_grad():
@@ -501,7 +506,9 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     energy = export.energy_report(
         teacher, snn, states[: cfg.export.energy_states], label=f"{cfg.env.num_agvs} AGV"
     )
-    (out / "energy.md").write_text(energy.to_markdown())  # includes the paper's Table III apart
+    atomic_write_text(
+        out / "energy.md", energy.to_markdown()
+    )  # includes the paper's Table III apart
     result["energy"] = energy.to_dict() if hasattr(energy, "to_dict") else str(energy)
     status = export.samna_status()
     result["samna"] = status.message()
@@ -513,7 +520,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
             out_dir=out / "speck",
             deploy=True,
         )
-    (out / "export.json").write_text(json.dumps(result, indent=2, default=str))
+    atomic_write_json(out / "export.json", result, default=str)
     return result
 
 
@@ -595,7 +602,7 @@ def _plot_cr(rows: list[dict], path: Path) -> None:
     ax.set_ylim(0, 1.02)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
