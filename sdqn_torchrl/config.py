@@ -24,6 +24,7 @@ __all__ = [
     "DistillConfig",
     "ConvertConfig",
     "ExportConfig",
+    "RolloutConfig",
     "TrainConfig",
     "register_configs",
 ]
@@ -215,6 +216,25 @@ class ExportConfig:
 
 
 @dataclass
+class RolloutConfig:
+    """``sdqn-rollout``: an animation of one job driven by a policy (``policy``, ``planner``)."""
+
+    steps: int = 300  # env steps animated (0: until the job ends, at most eval.max_steps)
+    every: int = 1  # draw every n-th step
+    job_seed: int | None = None  # the job (env seed); default: eval.seed
+    safety_filter: bool | None = (
+        None  # None: as sdqn-eval (ann/planner: eval.safety_filter; student/snn: on)
+    )
+    out: str | None = (
+        None  # path stem of .gif/.mp4/.png; default: <source or Hydra dir>/rollout_<policy>
+    )
+    fps: int = 10
+    cell_pixels: int = 0  # 0: the smallest cell size giving a grid of at least 512 px
+    mp4: bool = True  # also an MP4 when imageio's ffmpeg plugin (imageio-ffmpeg) is installed
+    png_step: int = -1  # index of the drawn frame also saved as PNG (-1: the last one)
+
+
+@dataclass
 class TrainConfig:
     """A whole training run (``sdqn-train``)."""
 
@@ -231,8 +251,10 @@ class TrainConfig:
     distill: DistillConfig = field(default_factory=DistillConfig)
     convert: ConvertConfig = field(default_factory=ConvertConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
     source: str | None = None  # run directory holding an earlier stage's artefacts
-    policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"
+    policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"; sdqn-rollout also "planner"
+    planner: str = "shortest_path"  # sdqn-rollout policy=planner: shortest_path|pibt|token_passing
     experiment: str = "custom"
     seed: int = 0
     device: str = "cpu"

@@ -1,50 +1,147 @@
-"""``sdqn-rollout``: run the shortest-path planner on a warehouse job, print metrics, write a GIF."""
+"""``sdqn-rollout``: watch a policy drive one job; writes a GIF (and an MP4), a PNG frame (Hydra app).
+
+The same overrides as every other app. ``policy=planner`` needs no run directory (``planner=
+shortest_path|pibt|token_passing``); ``policy=ann|student|snn`` reads ``policy.pt`` /
+``student.pt`` / ``snn.json`` from ``source=<run dir>`` (pass the run's ``experiment=`` as for
+``sdqn-eval``). ``rollout.safety_filter`` (default: as ``sdqn-eval``, on for the student and the
+SNN) and ``eval.safety_fallback=stay|best_safe`` choose the action check.
+
+Examples::
+
+    sdqn-rollout                                                # shortest-path planner, 1 AGV
+    sdqn-rollout policy=planner planner=pibt env.num_agvs=8 rollout.steps=600
+    sdqn-rollout experiment=quickstart source=outputs/quickstart/<run> policy=snn
+    sdqn-rollout experiment=quickstart source=<run> policy=ann env.num_agvs=4 \\
+        rollout.safety_filter=true eval.safety_fallback=best_safe rollout.out=my/rollout
+"""
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-import torch
-from torchrl.envs.utils import step_mdp
+import hydra
+from omegaconf import DictConfig
 
-from sdqn_torchrl.envs import RMFSEnv, write_gif
-from sdqn_torchrl.evaluation import evaluate_policy
-from sdqn_torchrl.modules import ShortestPathPolicy
+from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
 
-
-def run(argv: list[str] | None = None) -> dict:
-    """Run the planner on a job; return the job metrics."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--layout", default="paper")
-    parser.add_argument("--num-agvs", type=int, default=1)
-    parser.add_argument("--jobs", type=int, default=4, help="parallel jobs (env batch size)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gif", default="outputs/rollout.gif")
-    parser.add_argument("--gif-steps", type=int, default=300)
-    args = parser.parse_args(argv)
-    torch.manual_seed(args.seed)
-    env = RMFSEnv(args.layout, num_agvs=args.num_agvs, batch_size=[args.jobs], seed=args.seed)
-    policy = ShortestPathPolicy(env.layout, seed=args.seed)
-    metrics = evaluate_policy(env, policy, detect_cycles=False, seed=args.seed)
-    summary = metrics.summary()
-    print(json.dumps({k: round(v, 4) for k, v in summary.items()}, indent=2))
-
-    gif_env = RMFSEnv(args.layout, num_agvs=args.num_agvs, seed=args.seed)
-    td = gif_env.reset()
-    frames = [gif_env.render()]
-    for _ in range(args.gif_steps):
-        td = step_mdp(gif_env.step(policy(td)))
-        frames.append(gif_env.render())
-    path = write_gif(frames, Path(args.gif))
-    print(f"wrote {path} ({len(frames)} frames)")
-    return summary
+POLICIES = ("planner", "ann", "student", "snn")
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Console entry point (returns nothing: a console script exits with main()'s value)."""
-    run(argv)
+def build_policy(cfg: DictConfig, layout):
+    """``(policy module, title, safety filter on)`` for ``cfg.policy``."""
+    from sdqn_torchrl.modules import make_planner
+
+    name = cfg.policy
+    if name not in POLICIES:
+        raise SystemExit(f"policy must be one of {list(POLICIES)} for sdqn-rollout, got {name!r}")
+    safety = cfg.rollout.safety_filter
+    if name == "planner":
+        import inspect
+
+        from sdqn_torchrl.modules.planners import PLANNERS
+
+        if cfg.planner not in PLANNERS:
+            raise SystemExit(f"planner must be one of {sorted(PLANNERS)}, got {cfg.planner!r}")
+        try:
+            planner = make_planner(cfg.planner, layout)  # probe the module (lazy import)
+        except ValueError as err:
+            raise SystemExit(str(err)) from err
+        accepted = inspect.signature(type(planner)).parameters
+        kwargs = {k: v for k, v in (("seed", cfg.seed), ("device", cfg.device)) if k in accepted}
+        policy = make_planner(cfg.planner, layout, **kwargs)
+        safety = bool(cfg.eval.safety_filter) if safety is None else bool(safety)
+        return policy, f"planner: {cfg.planner}", safety
+
+    from sdqn_torchrl.modules.snn import to_spiking_policy
+    from sdqn_torchrl.training.dqn import make_qvalue_actor
+    from sdqn_torchrl.training.stages import load_qnet, load_snn
+
+    if not cfg.source:
+        raise SystemExit(
+            f"policy={name} needs source=<run directory> (written by sdqn-train or sdqn-pipeline); "
+            "policy=planner needs none"
+        )
+    run_dir = Path(cfg.source).resolve()
+    if not run_dir.is_dir():
+        raise SystemExit(f"source={cfg.source!r} is not a directory")
+    file = "student.pt" if name == "student" else "policy.pt"
+    net = load_qnet(cfg, run_dir / file)
+    grid = tuple(getattr(net, "grid_shape", layout.shape))
+    if grid != tuple(layout.shape):
+        raise SystemExit(
+            f"the network in {run_dir / file} was built for a {grid[0]}x{grid[1]} grid, the "
+            f"layout {cfg.env.layout!r} is {layout.shape[0]}x{layout.shape[1]}: use a layout of "
+            "its size (any fleet size works: env.num_agvs=<n>)"
+        )
+    actor = make_qvalue_actor(net, cfg.env.num_actions)
+    default_safety = bool(cfg.eval.safety_filter) if name == "ann" else True
+    safety = default_safety if safety is None else bool(safety)
+    if name == "snn":
+        snn = load_snn(cfg, run_dir)
+        actor = to_spiking_policy(actor, snn=snn)
+        return actor, f"SNN (T={snn.timesteps})", safety
+    return actor, "ANN" if name == "ann" else "distilled student (ANN)", safety
+
+
+def run_rollout(cfg: DictConfig, default_dir: Path) -> dict:
+    """Animate ``cfg.policy`` on one job; returns the counters and the written files."""
+    import torch
+    from PIL import Image
+
+    from sdqn_torchrl.animation import animate_policy
+    from sdqn_torchrl.envs import WarehouseLayout, write_gif
+    from sdqn_torchrl.envs.render import write_mp4
+    from sdqn_torchrl.training.env_factory import make_env
+
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(cfg.seed)
+    layout = WarehouseLayout.load(cfg.env.layout)
+    policy, title, safety = build_policy(cfg, layout)
+    job_seed = cfg.eval.seed if cfg.rollout.job_seed is None else cfg.rollout.job_seed
+    env = make_env(
+        cfg,
+        1,
+        seed=int(job_seed),
+        collision_limit=False,
+        shaping=False,
+        safety_filter=safety,
+        max_steps=cfg.eval.max_steps,
+    )
+    if safety:
+        title += f" + safety filter ({cfg.eval.safety_fallback})"
+    title += f", {cfg.env.num_agvs} AGV" + ("s" if cfg.env.num_agvs > 1 else "")
+    steps = int(cfg.rollout.steps) or int(cfg.eval.max_steps)
+    anim = animate_policy(
+        env,
+        policy,
+        steps,
+        every=int(cfg.rollout.every),
+        title=title,
+        cell_pixels=int(cfg.rollout.cell_pixels) or None,
+    )
+    stem = Path(cfg.rollout.out) if cfg.rollout.out else default_dir / f"rollout_{cfg.policy}"
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    files = {"gif": str(write_gif(anim.frames, stem.with_suffix(".gif"), fps=cfg.rollout.fps))}
+    png = stem.with_suffix(".png")
+    Image.fromarray(anim.frames[int(cfg.rollout.png_step)]).save(png)
+    files["png"] = str(png)
+    if cfg.rollout.mp4:
+        mp4 = write_mp4(anim.frames, stem.with_suffix(".mp4"), fps=cfg.rollout.fps)
+        files["mp4"] = str(mp4) if mp4 else "skipped: pip install imageio-ffmpeg for MP4"
+    result = {"policy": title, "job_seed": int(job_seed), **anim.summary(), "files": files}
+    return result
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+def main(cfg: DictConfig) -> None:
+    default_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
+    if cfg.policy == "ann" and not cfg.source:
+        # the schema's default policy is "ann" (sdqn-eval); without a run directory the only
+        # thing to watch is a planner
+        cfg.policy = "planner"
+    print(json.dumps(run_rollout(cfg, default_dir), indent=2))
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sdqn_torchrl.modules.planners import ShortestPathPolicy
+from sdqn_torchrl.modules.planners import PLANNERS, ShortestPathPolicy, make_planner
 from sdqn_torchrl.modules.qnet import (
     DuelingQNet,
     PaperActorNet,
@@ -15,10 +15,12 @@ from sdqn_torchrl.modules.snn import SpikingQNet, conversion_rate, to_spiking_po
 
 __all__ = [
     "DuelingQNet",
+    "PLANNERS",
     "PaperActorNet",
     "PaperQNet",
     "PaperValueNet",
     "ShortestPathPolicy",
+    "make_planner",
     "SpikingQNet",
     "conversion_rate",
     "to_spiking_policy",

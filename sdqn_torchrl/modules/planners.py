@@ -1,7 +1,13 @@
-"""A vectorised shortest-path policy: the simulator's sanity check, teacher and baseline."""
+"""Planners: the vectorised shortest-path policy, and :func:`make_planner` for every planner by name.
+
+``make_planner("shortest_path" | "pibt" | "token_passing", layout, **kwargs)`` imports the
+planner's module only when it is asked for (``pibt`` and ``token_passing`` live in their own
+modules, which an installation may not have yet).
+"""
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Sequence
 
 import torch
@@ -11,7 +17,53 @@ from tensordict.nn import TensorDictModuleBase
 from sdqn_torchrl._moves import STAY, action_deltas, resolve_conflicts
 from sdqn_torchrl.envs.layout import WarehouseLayout
 
-__all__ = ["ShortestPathPolicy"]
+__all__ = ["PLANNERS", "ShortestPathPolicy", "make_planner"]
+
+#: Planner name -> ``"module:Class"``, imported lazily by :func:`make_planner`.
+PLANNERS: dict[str, str] = {
+    "shortest_path": "sdqn_torchrl.modules.planners:ShortestPathPolicy",
+    "pibt": "sdqn_torchrl.modules.pibt:PIBTPolicy",
+    "token_passing": "sdqn_torchrl.modules.token_passing:TokenPassingPolicy",
+}
+
+
+def make_planner(name: str, layout: str | WarehouseLayout, **kwargs) -> TensorDictModuleBase:
+    """The planner ``name`` for ``layout``: a module writing ``("agents", "action")``.
+
+    Args:
+        name: a key of :data:`PLANNERS` (``shortest_path``, ``pibt``, ``token_passing``).
+        layout: the warehouse (name, path or :class:`WarehouseLayout`).
+        **kwargs: the planner class's own arguments (e.g. ``seed=``, ``device=``).
+
+    Raises:
+        ValueError: unknown name, or a planner whose module this installation does not have.
+
+    Examples:
+        >>> planner = make_planner("shortest_path", "paper", seed=0)
+        >>> type(planner).__name__
+        'ShortestPathPolicy'
+    """
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; choose one of {sorted(PLANNERS)}")
+    module_name, class_name = PLANNERS[name].split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name != module_name:  # the planner's module exists but one of its imports fails
+            raise
+        available = [n for n, target in PLANNERS.items() if _importable(target)]
+        raise ValueError(
+            f"planner {name!r} needs {module_name} ({class_name}), which this installation of "
+            f"sdqn_torchrl does not have; available planners: {available}"
+        ) from err
+    return getattr(module, class_name)(layout, **kwargs)
+
+
+def _importable(target: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(target.split(":")[0]) is not None
+
 
 _NestedKey = str | tuple[str, ...]
 
