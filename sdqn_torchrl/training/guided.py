@@ -331,8 +331,8 @@ class SetMarginLoss(LossModule):
         ...     {"action_value": torch.tensor([[1.0, 0.0, 0.5]]), "expert_moves": torch.tensor([[False, True, True]])},
         ...     [1],
         ... )
-        >>> SetMarginLoss(None, margin=0.8)(batch)["loss_margin"]  # max(1, 0.8, 1.3) - 0.5
-        tensor(0.8000)
+        >>> SetMarginLoss(None, margin=0.8)(batch)["loss_margin"]  # max(1.8, 0, 0.5) - 0.5
+        tensor(1.3000)
     """
 
     @dataclass
