@@ -25,6 +25,7 @@ __all__ = [
     "ConvertConfig",
     "ExportConfig",
     "TrainConfig",
+    "ReportConfig",
     "register_configs",
 ]
 
@@ -260,9 +261,31 @@ class TrainConfig:
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the run
 
 
+@dataclass
+class ReportConfig:
+    """``sdqn-report``: which run directories feed the paper's tables (``conf/report/*.yaml``).
+
+    ``fleet_runs``: fleet size -> run directory (``conversion*.csv``, ``shields.json`` /
+    ``evaluation.json``, ``snn.json``, ``export/``), ``null`` = not run. ``cl_runs``: entries
+    ``{agvs, cl, eval_csv}``. ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
+    paper's own numbers (``table1``, ``table2``, ``table3``), transcribed as data.
+    """
+
+    out_dir: str = "results/paper"
+    timesteps: int = 4
+    scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0, 7.0])
+    fleet_runs: dict[str, Any] = field(default_factory=dict)
+    cl_runs: list[Any] = field(default_factory=list)
+    algorithm_runs: dict[str, Any] = field(default_factory=dict)
+    latency: str | None = None
+    planners: list[str] = field(default_factory=list)
+    paper: dict[str, Any] = field(default_factory=dict)
+
+
 def register_configs() -> None:
     """Register the schemas in Hydra's ConfigStore (idempotent)."""
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=TrainConfig)
+    cs.store(name="base_report", node=ReportConfig)

@@ -541,7 +541,8 @@ def dagger_pretrain(
                 dagger_stay_rate=score["stay_rate"],
             )
         run_state["teacher_stay_rate"] = float((fresh.get("expert_action") == STAY).float().mean())
-        demo.extend(fresh)
+        # imitation needs no next state: half the memory per sample
+        demo.extend(fresh.select("observation", "expert_action", "expert_moves"))
         run_state["frames"] += batch.numel()
         updates = min(algo.bc_updates - run_state["bc_updates"], algo.bc_updates_per_round)
         acc = 0.0

@@ -1,0 +1,36 @@
+# @package _global_
+# 2 AGVs, CL=40, guided by the PIBT fleet planner (issue 13): DAgger with the PIBT shield in the
+# loop (the network's action values are each AGV's preference order inside PIBT), labels = the
+# set of PIBT-equal moves, behaviour cloning only (total_frames=0: no DDQN fine-tuning, see
+# results/fleet_2agv/README.md). The paper's five planes; the richer fleet planes are
+# encoder.pod_map=true encoder.others_loaded=true encoder.others_targets=true
+# encoder.higher_priority=true. Selection (policy_best.pt) on the evaluation jobs behind the
+# PIBT shield.
+defaults:
+  - override /algo: ddqn_guided
+experiment: guided_2agv
+env:
+  num_agvs: 2
+  num_actions: 5
+  num_envs: 32
+collision:
+  limit: 40
+algo:
+  teacher: pibt
+  dagger_shield: pibt
+  dagger_epsilon: 0.05
+  bc_stop_on_finish: false
+  total_frames: 0
+  demo_frames: 2048
+  bc_updates: 2000
+  bc_updates_per_round: 100
+  bc_batch_size: 128
+  bc_lr: 1.0e-3
+  buffer_size: 200000
+eval:
+  jobs: 5
+  every_frames: 8192
+  max_steps: 8000
+  safety_filter: true
+  safety_fallback: pibt
+threads: 1

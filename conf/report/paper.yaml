@@ -1,0 +1,84 @@
+# @package _global_
+# sdqn-report: rebuild the paper's evidence into out_dir from existing runs (no training).
+# Schema: sdqn_torchrl/config.py (ReportConfig). Paths are relative to the repository root.
+defaults:
+  - /base_report
+  - _self_
+
+out_dir: results/paper
+timesteps: 4
+scales: [1.0, 3.0, 5.0, 7.0]
+
+# fleet size -> run directory (null: not run)
+fleet_runs:
+  "1": results/snn_1agv_v8
+  "2": results/fleet_2agv
+  "4": results/fleet_4agv
+  "8": results/fleet_8agv
+
+# the CL figure: unguided DDQN runs (eval.csv of each)
+cl_runs:
+  - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv_eval.csv}
+  - {agvs: 1, cl: 1, eval_csv: null}
+  - {agvs: 2, cl: 40, eval_csv: results/training/multi_agv/paper_2agv_eval.csv}
+  - {agvs: 2, cl: 1, eval_csv: null}
+  - {agvs: 4, cl: 40, eval_csv: results/training/multi_agv/paper_4agv_eval.csv}
+  - {agvs: 4, cl: 1, eval_csv: null}
+  - {agvs: 8, cl: 40, eval_csv: results/training/multi_agv/paper_8agv_eval.csv}
+  - {agvs: 8, cl: 1, eval_csv: null}
+
+# the algorithm comparison (the paper: 1 AGV, CL=10)
+algorithm_runs:
+  DDQN: {cl: 40, eval_csv: results/training/paper_1agv_eval.csv}
+  Dueling DQN: {cl: 10, eval_csv: null}
+  PPO: {cl: 40, eval_csv: results/training/ppo_1agv/eval.csv}
+  A2C: {cl: 10, eval_csv: null}
+
+latency: results/snn_latency.md
+planners:
+  - results/planner_job.md
+  - results/pibt_jobs.md
+  - results/planner_baselines.md
+
+# The paper's own numbers (/work/shared/paper/sdqn-rmfs.tex, Tables I-III), as data.
+paper:
+  table1:
+    - {layer: 1, components: 3x3 Conv, shape: 32x16x16}
+    - {layer: 2, components: 3x3 Conv, shape: 32x16x16}
+    - {layer: 3, components: 3x3 Conv + AvgPool, shape: 32x8x8}
+    - {layer: 4, components: 3x3 Conv, shape: 64x8x8}
+    - {layer: 5, components: 3x3 Conv + AvgPool, shape: 32x4x4}
+    - {layer: 6, components: 3x3 Conv, shape: 128x4x4}
+    - {layer: 7, components: 3x3 Conv + AvgPool, shape: 32x1x1}
+    - {layer: 8, components: 1x1 Conv, shape: 512x1x1}
+    - {layer: 9, components: 1x1 Conv, shape: 5(4)x1x1}
+  # CR (%) at T=4 for k=1/3/5/7; job = completion degree (%) / action length for k=1/3/5/7
+  table2:
+    - {agvs: 1, distillation: false, cr: [27.04, 40.65, 55.21, 64.28], job: ["0.00 / --", "0.00 / --", "0.00 / --", "0.05 / --"]}
+    - {agvs: 1, distillation: true, cr: [27.91, 54.45, 94.51, 99.60], job: ["0.00 / --", "45.65 / --", "100.00 / 3609.44", "100.00 / 3609.38"]}
+    - {agvs: 2, distillation: false, cr: [28.87, 40.95, 55.06, 65.20], job: ["0.00 / --", "0.02 / --", "0.70 / --", "12.00 / --"]}
+    - {agvs: 2, distillation: true, cr: [30.36, 78.58, 97.98, 99.44], job: ["0.00 / --", "91.71 / 4049.26", "97.94 / 3941.04", "93.17 / 3940.52"]}
+    - {agvs: 4, distillation: false, cr: [26.50, 28.93, 38.80, 48.77], job: ["0.00 / --", "0.00 / --", "0.00 / --", "0.49 / --"]}
+    - {agvs: 4, distillation: true, cr: [28.30, 65.57, 92.85, 97.87], job: ["0.00 / --", "99.98 / 3963.54", "99.96 / 4012.87", "99.94 / 4082.93"]}
+    - {agvs: 8, distillation: false, cr: [28.26, 40.12, 55.21, 65.57], job: ["0.00 / --", "0.51 / --", "97.79 / 17999.70", "99.66 / 6462.03"]}
+    - {agvs: 8, distillation: true, cr: [28.07, 71.32, 95.13, 97.84], job: ["0.00 / --", "99.33 / 6303.03", "99.67 / 5631.44", "99.64 / 5416.32"]}
+  table3:
+    - {agvs: 1, model: ANN, device: GPU, energy_mJ: "10.04", latency_ms: "0.13"}
+    - {agvs: 1, model: SNN, device: GPU, energy_mJ: "188.47", latency_ms: "2.42"}
+    - {agvs: 1, model: SNN, device: Speck, energy_mJ: "0.89e-3", latency_ms: "0.061"}
+    - {agvs: 2, model: ANN, device: GPU, energy_mJ: "10.73", latency_ms: "0.14"}
+    - {agvs: 2, model: SNN, device: GPU, energy_mJ: "184.74", latency_ms: "2.44"}
+    - {agvs: 2, model: SNN, device: Speck, energy_mJ: "1.53e-3", latency_ms: "0.079"}
+    - {agvs: 4, model: ANN, device: GPU, energy_mJ: "10.42", latency_ms: "0.13"}
+    - {agvs: 4, model: SNN, device: GPU, energy_mJ: "186.85", latency_ms: "2.41"}
+    - {agvs: 4, model: SNN, device: Speck, energy_mJ: "1.21e-3", latency_ms: "0.066"}
+    - {agvs: 8, model: ANN, device: GPU, energy_mJ: "10.26", latency_ms: "0.13"}
+    - {agvs: 8, model: SNN, device: GPU, energy_mJ: "182.80", latency_ms: "2.44"}
+    - {agvs: 8, model: SNN, device: Speck, energy_mJ: "1.95e-3", latency_ms: "0.068"}
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,548 @@
+"""Rebuild the paper's evidence from existing run directories, next to the paper's own numbers.
+
+:func:`build_report` reads only files that earlier commands wrote (``conversion*.csv``,
+``evaluation.json`` / ``shields.json``, ``eval.csv``, ``export/export.json``, benchmark
+markdown) and writes ``README.md`` plus figures into ``cfg.out_dir``: Table I (architecture and
+parameter count, from the model itself), Table II (CR and completion / action length per fleet
+size, k and distillation), the CR-vs-T figure, the CL figure, the algorithm comparison,
+Table III analogues (latency measured here, energy ESTIMATES) beside the paper's hardware numbers,
+and the planner baselines. Every cell names the file it came from; a run that is missing is a
+"not run" row, never a number. No training, no evaluation: it runs in seconds.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+__all__ = [
+    "architecture_rows",
+    "read_conversion",
+    "read_evaluations",
+    "read_eval_csv",
+    "build_report",
+]
+
+NOT_RUN = "not run"
+_CONVERSION_FILES = ("conversion_full.csv", "conversion.csv")
+
+
+# ------------------------------------------------------------------ readers
+def architecture_rows(
+    in_channels: int = 5, num_actions: int = 5, grid_shape: Sequence[int] = (16, 16)
+) -> tuple[list[dict], int]:
+    """Table I from the model: one row per conv layer (components, output shape, parameters).
+
+    Returns ``(rows, total parameters)``. Shapes come from a forward pass with hooks, so they are
+    the network's, not a transcription.
+
+    Examples:
+        >>> rows, total = architecture_rows()
+        >>> len(rows), rows[0]["shape"], rows[-1]["shape"]
+        (9, '32x16x16', '5x1x1')
+    """
+    from sdqn_torchrl.modules import PaperQNet
+
+    net = PaperQNet(in_channels, num_actions, tuple(grid_shape)).eval()
+    layers = list(net.net)
+    shapes: dict[int, tuple[int, ...]] = {}
+    hooks = [
+        m.register_forward_hook(lambda mod, inp, out, i=i: shapes.__setitem__(i, out.shape[1:]))
+        for i, m in enumerate(layers)
+    ]
+    with torch.no_grad():
+        net(torch.zeros(1, in_channels, *grid_shape))
+    for h in hooks:
+        h.remove()
+    rows: list[dict] = []
+    for i, m in enumerate(layers):
+        if isinstance(m, nn.Conv2d):
+            k = "x".join(str(s) for s in m.kernel_size)
+            rows.append(
+                {
+                    "layer": len(rows) + 1,
+                    "components": f"{k} Conv",
+                    "shape": "x".join(str(s) for s in shapes[i]),
+                    "params": sum(p.numel() for p in m.parameters()),
+                }
+            )
+        elif isinstance(m, nn.AvgPool2d) and rows:
+            rows[-1]["components"] += " + AvgPool"
+            rows[-1]["shape"] = "x".join(str(s) for s in shapes[i])
+    return rows, sum(p.numel() for p in net.parameters())
+
+
+def _conversion_file(run: Path) -> Path | None:
+    for name in _CONVERSION_FILES:
+        if (run / name).is_file():
+            return run / name
+    return None
+
+
+def read_conversion(run: Path, timesteps: int = 4, spike_mode: str = "multi") -> dict:
+    """``{"scale": {(network, k): cr}, "timesteps": {network: [(T, cr), ...]}, "file": path}``
+    from a run's conversion CSV (``conversion_full.csv`` preferred, else ``conversion.csv``)."""
+    path = _conversion_file(run)
+    if path is None:
+        return {}
+    out: dict[str, Any] = {"scale": {}, "timesteps": {}, "file": str(path)}
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            if r["spike_mode"] != spike_mode:
+                continue
+            if r["sweep"] == "scale" and int(r["timesteps"]) == timesteps:
+                out["scale"][(r["network"], float(r["k"]))] = float(r["cr"])
+            elif r["sweep"] == "timesteps":
+                out["timesteps"].setdefault(r["network"], []).append(
+                    (int(r["timesteps"]), float(r["cr"]))
+                )
+    return out
+
+
+def read_evaluations(run: Path) -> list[dict]:
+    """Job-metric rows of a run: ``shields.json`` (policy x shield, written by
+    ``benchmarks/fleet_eval.py``) and ``evaluation.json`` (``sdqn-eval``)."""
+    rows: list[dict] = []
+    shields = run / "shields.json"
+    if shields.is_file():
+        data = json.loads(shields.read_text())
+        for policy, by_shield in data.get("results", {}).items():
+            for shield, m in by_shield.items():
+                rows.append({"policy": policy, "shield": shield, **m, "file": str(shields)})
+    ev = run / "evaluation.json"
+    if ev.is_file():
+        for policy, m in json.loads(ev.read_text()).items():
+            shield = (
+                m.get("safety_fallback", "stay") if m.get("safety_filter") else "none"
+            )  # evaluation.json of sdqn-eval: the paper's stop filter unless said otherwise
+            rows.append(
+                {
+                    "policy": policy,
+                    "shield": shield,
+                    **{k: v for k, v in m.items() if k != "jobs_detail"},
+                    "file": str(ev),
+                }
+            )
+    return rows
+
+
+def read_eval_csv(path: Path) -> list[dict]:
+    """The rows of a training run's ``eval.csv`` (numbers as floats)."""
+    rows = []
+    with Path(path).open() as f:
+        for r in csv.DictReader(f):
+            rows.append({k: _num(v) for k, v in r.items()})
+    return rows
+
+
+def _num(value: str):
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return value
+
+
+def _fmt(value, pct: bool = False, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, str):
+        return value
+    return f"{100 * value:.{digits}f}" if pct else f"{value:,.{digits}f}"
+
+
+# ------------------------------------------------------------------ sections
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines + [""]
+
+
+def _section_table1(cfg) -> list[str]:
+    rows, total = architecture_rows(5, 5)
+    paper = {int(r["layer"]): r for r in cfg.paper.get("table1", [])}
+    out = [
+        "## Table I: architecture of the DQN",
+        "",
+        "From `sdqn_torchrl.modules.PaperQNet(5, 5, (16, 16))` (forward-pass hooks); the paper's "
+        "shapes from its Table I (`conf/report/paper.yaml`).",
+        "",
+    ]
+    body = []
+    for r in rows:
+        p = paper.get(r["layer"], {})
+        body.append(
+            [
+                r["layer"],
+                r["components"],
+                r["shape"],
+                p.get("shape", "-"),
+                "yes" if p.get("shape", "").replace("(4)", "") == r["shape"] else "no",
+                f"{r['params']:,}",
+            ]
+        )
+    out += _table(["layer", "components", "shape", "paper shape", "same", "parameters"], body)
+    out.append(f"Parameters: **{total:,}** (5 input planes, 5 actions).")
+    for run_name, run in _fleet_runs(cfg):
+        arch = _architecture_of(run)
+        if arch:
+            out.append(
+                f"- {run_name}: `{arch['file']}`: {arch['in_channels']} planes, "
+                f"{arch['params']:,} parameters"
+            )
+    return out + [""]
+
+
+def _architecture_of(run: Path) -> dict | None:
+    for name in ("student.pt", "policy.pt"):
+        path = run / name
+        if path.is_file():
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+            arch = payload.get("architecture", {})
+            params = sum(v.numel() for v in payload["state_dict"].values())
+            return {"file": str(path), "in_channels": arch.get("in_channels"), "params": params}
+    return None
+
+
+def _fleet_runs(cfg) -> list[tuple[str, Path]]:
+    out = []
+    for agvs, path in cfg.fleet_runs.items():
+        if path:
+            out.append((f"{agvs} AGV", Path(path)))
+    return out
+
+
+def _section_table2(cfg) -> list[str]:
+    ks = [float(k) for k in cfg.scales]
+    out = [
+        f"## Table II: conversion rate and job results (T={cfg.timesteps}, multi-spike)",
+        "",
+        "CR = share of held-out states where the SNN's greedy action equals the ANN teacher's "
+        "(ties count as misses). `raw` = the trained network converted directly (biases "
+        "dropped), `distilled` = the bias-free hard-label student. Job results: test jobs of "
+        "each run's `shields.json` / `evaluation.json`, the deployed SNN (its k) behind each "
+        "shield; override rate = shield overrides per busy agent-step.",
+        "",
+    ]
+    header = ["AGVs", "distillation", *[f"CR k={k:g}" for k in ks], "source", "paper CR k=1/3/5/7"]
+    body = []
+    paper_rows = {(int(r["agvs"]), bool(r["distillation"])): r for r in cfg.paper.get("table2", [])}
+    jobs_body = []
+    for agvs, path in cfg.fleet_runs.items():
+        n = int(agvs)
+        run = Path(path) if path else None
+        conv = read_conversion(run, cfg.timesteps) if run is not None and run.is_dir() else {}
+        for net, distilled in (("raw", False), ("distilled", True)):
+            p = paper_rows.get((n, distilled), {})
+            paper_cr = " / ".join(f"{v:.2f}" for v in p.get("cr", [])) or "-"
+            if not conv:
+                body.append([n, "yes" if distilled else "no", *[NOT_RUN] * len(ks), "-", paper_cr])
+                continue
+            cells = [_fmt(conv["scale"].get((net, k)), pct=True) for k in ks]
+            body.append([n, "yes" if distilled else "no", *cells, f"`{conv['file']}`", paper_cr])
+        evals = read_evaluations(run) if run is not None and run.is_dir() else []
+        snn_k = _deployed_k(run) if run is not None else None
+        p = paper_rows.get((n, True), {})
+        paper_job = _paper_job(p, snn_k)
+        if not evals:
+            jobs_body.append([n, NOT_RUN, "-", "-", "-", "-", "-", "-", paper_job, "-"])
+        for e in evals:
+            jobs_body.append(
+                [
+                    n,
+                    e["policy"],
+                    e["shield"],
+                    int(e.get("jobs", 0)),
+                    _fmt(e.get("completion_degree"), pct=True),
+                    _fmt(e.get("finished_fraction"), pct=True, digits=0),
+                    _fmt(e.get("action_length"), digits=1),
+                    _fmt(e.get("override_rate"), pct=True),
+                    paper_job if e["policy"] == "snn" else "-",
+                    f"`{e['file']}`",
+                ]
+            )
+    out += _table(header, body)
+    out += [
+        "Job results (completion degree, finished jobs, action length = summed busy-AGV "
+        "actions of finished jobs; the paper's column is its distilled SNN at the same k):",
+        "",
+    ]
+    out += _table(
+        [
+            "AGVs",
+            "policy",
+            "shield",
+            "jobs",
+            "completion %",
+            "finished %",
+            "action length",
+            "override rate %",
+            "paper (distilled SNN)",
+            "source",
+        ],
+        jobs_body,
+    )
+    return out
+
+
+def _deployed_k(run: Path | None) -> float | None:
+    if run is None:
+        return None
+    path = run / "snn.json"
+    if path.is_file():
+        return float(json.loads(path.read_text())["first_layer_scale"])
+    return None
+
+
+def _paper_job(paper_row: dict, k: float | None) -> str:
+    if not paper_row or k is None:
+        return "-"
+    jobs = dict(zip([1.0, 3.0, 5.0, 7.0], paper_row.get("job", [])))
+    return str(jobs.get(k, "-"))
+
+
+def _section_cr_vs_t(cfg, out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [(a, Path(p)) for a, p in cfg.fleet_runs.items() if p and Path(p).is_dir()]
+    series = [(a, read_conversion(r, cfg.timesteps)) for a, r in runs]
+    series = [(a, c) for a, c in series if c and c["timesteps"]]
+    lines = ["## CR against time steps T (the paper's Fig. 5)", ""]
+    if not series:
+        return lines + [f"{NOT_RUN}: no run has a T sweep in its conversion CSV.", ""]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    for ax, net in zip(axes, ("raw", "distilled")):
+        for agvs, conv in series:
+            pts = conv["timesteps"].get(net)
+            if pts:
+                ax.plot([t for t, _ in pts], [c for _, c in pts], marker="o", label=f"{agvs} AGV")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("time steps T")
+        ax.set_title(f"{net} ({'with' if net == 'distilled' else 'without'} distillation)")
+        ax.set_ylim(0, 1.02)
+        if ax.get_lines():
+            ax.legend()
+    axes[0].set_ylabel("conversion rate")
+    fig.tight_layout()
+    fig.savefig(out_dir / "cr_vs_timesteps.png", dpi=110)
+    plt.close(fig)
+    lines += ["![CR vs T](cr_vs_timesteps.png)", ""]
+    ts = sorted({t for _, c in series for pts in c["timesteps"].values() for t, _ in pts})
+    body = []
+    for agvs, conv in series:
+        for net, pts in conv["timesteps"].items():
+            d = dict(pts)
+            body.append([agvs, net, *[_fmt(d.get(t), pct=True) for t in ts], f"`{conv['file']}`"])
+    return lines + _table(["AGVs", "network", *[f"T={t}" for t in ts], "source"], body)
+
+
+def _curve_plot(groups: dict, path: Path, title: str, ylabel2: str = "action length") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for label, (rows, style) in groups.items():
+        x = [r["frames"] for r in rows]
+        axes[0].plot(x, [r["completion_degree"] for r in rows], style, label=label)
+        axes[1].plot(x, [r.get("action_length", math.nan) for r in rows], style, label=label)
+    axes[0].set_ylabel("completion degree")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[1].set_ylabel(ylabel2 + " (finished jobs)")
+    for ax in axes:
+        ax.set_xlabel("frames (env steps x warehouses)")
+        ax.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _summary_rows(label: str, path: Path, rows: list[dict]) -> list:
+    best = max(rows, key=lambda r: r["completion_degree"]) if rows else {}
+    last = rows[-1] if rows else {}
+    return [
+        label,
+        f"{last.get('frames', 0):,.0f}",
+        _fmt(best.get("completion_degree"), pct=True),
+        _fmt(last.get("completion_degree"), pct=True),
+        _fmt(last.get("action_length"), digits=1),
+        f"`{path}`",
+    ]
+
+
+def _section_curves(cfg, out_dir: Path) -> list[str]:
+    lines = ["## Effect of the collision limit CL (the paper's Fig. 4)", ""]
+    groups, body = {}, []
+    styles = {1: "--", 10: ":", 40: "-"}
+    for run in cfg.cl_runs:
+        label = f"{run['agvs']} AGV, CL={run['cl']}"
+        path = Path(run["eval_csv"]) if run.get("eval_csv") else None
+        if path is None or not path.is_file():
+            body.append([label, NOT_RUN, "-", "-", "-", "-"])
+            continue
+        rows = read_eval_csv(path)
+        groups[label] = (rows, styles.get(int(run["cl"]), "-"))
+        body.append(_summary_rows(label, path, rows))
+    if groups:
+        _curve_plot(groups, out_dir / "cl_curves.png", "unguided DDQN: greedy evaluation")
+        lines += ["![CL curves](cl_curves.png)", ""]
+    lines += _table(
+        ["run", "frames", "best completion %", "last completion %", "last action length", "source"],
+        body,
+    )
+    lines += ["## DQN alternatives, 1 AGV (the paper's Fig. 6: CL=10)", ""]
+    groups, body = {}, []
+    for name, spec in cfg.algorithm_runs.items():
+        path = Path(spec["eval_csv"]) if spec and spec.get("eval_csv") else None
+        label = f"{name} (CL={spec.get('cl', '?')})" if spec else name
+        if path is None or not path.is_file():
+            body.append([label, NOT_RUN, "-", "-", "-", "-"])
+            continue
+        rows = read_eval_csv(path)
+        groups[label] = (rows, "-")
+        body.append(_summary_rows(label, path, rows))
+    if groups:
+        _curve_plot(groups, out_dir / "algorithms.png", "1 AGV: greedy evaluation")
+        lines += ["![algorithms](algorithms.png)", ""]
+    lines += _table(
+        ["run", "frames", "best completion %", "last completion %", "last action length", "source"],
+        body,
+    )
+    return lines
+
+
+def _read_latency(path: Path) -> list[dict]:
+    rows = []
+    for line in path.read_text().splitlines():
+        m = re.match(r"\|\s*(\d+)\s*\|\s*(\d+)\s*\|\s*([^|]+?)\s*\|\s*([\d.]+)\s*\|", line)
+        if m:
+            rows.append(
+                {
+                    "threads": int(m[1]),
+                    "batch": int(m[2]),
+                    "network": m[3],
+                    "ms": float(m[4]),
+                }
+            )
+    return rows
+
+
+def _section_table3(cfg) -> list[str]:
+    lines = [
+        "## Table III analogues: latency measured here, energy ESTIMATED",
+        "",
+        "Latency per decision on this machine's CPU (no GPU, no Speck here). Energies are "
+        "ESTIMATES from operation counts (45 nm constants, Horowitz ISSCC 2014), not "
+        "measurements; the per-synop Speck range of older exports has no published source "
+        "(NOTES section 4) and is left out.",
+        "",
+    ]
+    if cfg.latency and Path(cfg.latency).is_file():
+        rows = _read_latency(Path(cfg.latency))
+        body = [[r["threads"], r["batch"], r["network"], f"{r['ms']:.3f}"] for r in rows]
+        lines += _table(["threads", "batch", "network", "ms / decision (median)"], body)
+        lines.append(f"Source: `{cfg.latency}`.")
+        lines.append("")
+    else:
+        lines += [f"Latency: {NOT_RUN}.", ""]
+    body = []
+    for agvs, path in cfg.fleet_runs.items():
+        run = Path(path) if path else None
+        exp = run / "export" / "export.json" if run is not None else None
+        if exp is None or not exp.is_file():
+            body.append([agvs, NOT_RUN, "-", "-", "-", "-"])
+            continue
+        energy = json.loads(exp.read_text()).get("energy", {})
+        est = {
+            e["model"]: e["estimated_uJ"]
+            for e in energy.get("estimates", [])
+            if not isinstance(e["estimated_uJ"], list)
+        }
+        body.append(
+            [
+                agvs,
+                f"{energy.get('ann_macs', math.nan):,.0f}",
+                f"{energy.get('snn_synops', math.nan):,.0f}",
+                _fmt(est.get("ANN")),
+                _fmt(est.get("SNN")),
+                f"`{exp}`",
+            ]
+        )
+    lines += _table(
+        [
+            "AGVs",
+            "ANN MACs / decision",
+            "SNN synops / decision (T=4)",
+            "ESTIMATED ANN uJ (45 nm)",
+            "ESTIMATED SNN uJ (45 nm)",
+            "source",
+        ],
+        body,
+    )
+    paper = cfg.paper.get("table3", [])
+    if paper:
+        lines += [
+            "The paper's own hardware numbers (RTX 4090 GPU and Speck, Table III; not reproduced "
+            "here):",
+            "",
+        ]
+        lines += _table(
+            ["AGVs", "model", "device", "energy (mJ)", "latency (ms)"],
+            [[r["agvs"], r["model"], r["device"], r["energy_mJ"], r["latency_ms"]] for r in paper],
+        )
+    return lines
+
+
+def _section_planners(cfg) -> list[str]:
+    lines = ["## Planner baselines", ""]
+    for path in cfg.planners:
+        p = Path(path)
+        if not p.is_file():
+            lines += [f"- `{path}`: {NOT_RUN}", ""]
+            continue
+        text = p.read_text().strip().splitlines()
+        lines.append(f"From `{path}`:")
+        lines.append("")
+        # demote the file's headings below this section's
+        lines += [("###" + ln.lstrip("#")) if ln.startswith("#") else ln for ln in text]
+        lines.append("")
+    return lines
+
+
+def build_report(cfg: Any) -> Path:
+    """Write ``cfg.out_dir/README.md`` and its figures; return the markdown path.
+
+    Args:
+        cfg: a :class:`~sdqn_torchrl.config.ReportConfig` (or Hydra's DictConfig of it).
+    """
+    out_dir = Path(cfg.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = [
+        "# The paper's evidence, rebuilt from this repository's runs",
+        "",
+        "Written by `sdqn-report` (`conf/report/paper.yaml` names the run directories and holds "
+        "the paper's numbers, transcribed from its tables). Every number below is read from the "
+        "file named next to it; rows without a run say `not run`.",
+        "",
+    ]
+    lines += _section_table1(cfg)
+    lines += _section_table2(cfg)
+    lines += _section_cr_vs_t(cfg, out_dir)
+    lines += _section_curves(cfg, out_dir)
+    lines += _section_table3(cfg)
+    lines += _section_planners(cfg)
+    path = out_dir / "README.md"
+    path.write_text("\n".join(lines).rstrip() + "\n")
+    return path

@@ -1,0 +1,103 @@
+"""sdqn-report: tables from run files, "not run" rows, the paper's numbers as in its tables."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from sdqn_torchrl.config import ReportConfig
+from sdqn_torchrl.report import architecture_rows, build_report
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_TEX = Path("/work/shared/paper/sdqn-rmfs.tex")
+
+
+def _paper_yaml():
+    return OmegaConf.load(ROOT / "conf" / "report" / "paper.yaml")
+
+
+def test_architecture_is_the_papers_table1():
+    rows, total = architecture_rows(5, 5)
+    paper = _paper_yaml().paper.table1
+    assert [r["shape"] for r in rows] == [p.shape.replace("5(4)", "5") for p in paper]
+    assert [r["components"] for r in rows] == [p.components for p in paper]
+    assert total == sum(r["params"] for r in rows)
+
+
+@pytest.mark.skipif(not PAPER_TEX.is_file(), reason="the paper's source is not on this machine")
+def test_paper_numbers_are_transcribed_from_the_tex_tables():
+    tex = PAPER_TEX.read_text()
+    table2 = tex[tex.index("label{table.ablation}") - 3000 : tex.index("label{table.ablation}")]
+    for row in _paper_yaml().paper.table2:
+        for cr in row.cr:
+            assert f"{cr:.2f}" in table2, (row.agvs, cr)
+        for job in row.job:
+            assert job.replace(" / --", "") in table2, (row.agvs, job)
+    table3 = tex[tex.index("label{table.power}") - 2500 : tex.index("label{table.power}")]
+    for row in _paper_yaml().paper.table3:
+        value = row.energy_mJ.replace("e-3", r"\times10^{-3}")
+        assert value in table3 and row.latency_ms in table3, row
+
+
+def test_report_reads_runs_and_marks_missing_ones(tmp_path):
+    run = tmp_path / "run2"
+    run.mkdir()
+    with (run / "conversion.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["sweep", "network", "spike_mode", "k", "timesteps", "cr"])
+        w.writeheader()
+        for k, cr in ((1.0, 0.3), (7.0, 0.991)):
+            w.writerow(
+                dict(
+                    sweep="scale", network="distilled", spike_mode="multi", k=k, timesteps=4, cr=cr
+                )
+            )
+        for t, cr in ((1, 0.5), (4, 0.991)):
+            w.writerow(
+                dict(
+                    sweep="timesteps",
+                    network="distilled",
+                    spike_mode="multi",
+                    k=7.0,
+                    timesteps=t,
+                    cr=cr,
+                )
+            )
+    (run / "snn.json").write_text(json.dumps({"first_layer_scale": 7.0}))
+    (run / "shields.json").write_text(
+        json.dumps(
+            {
+                "results": {
+                    "snn": {
+                        "pibt": {
+                            "jobs": 5,
+                            "completion_degree": 1.0,
+                            "finished_fraction": 1.0,
+                            "action_length": 3777.5,
+                            "override_rate": 0.0312,
+                        }
+                    }
+                }
+            }
+        )
+    )
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(ReportConfig),
+        {
+            "out_dir": str(tmp_path / "out"),
+            "fleet_runs": {"2": str(run), "8": None},
+            "cl_runs": [{"agvs": 2, "cl": 1, "eval_csv": None}],
+            "algorithm_runs": {"A2C": {"cl": 10, "eval_csv": None}},
+            "paper": _paper_yaml().paper,
+        },
+    )
+    text = build_report(cfg).read_text()
+    assert "99.10" in text and "3,777.5" in text and "3.12" in text  # CR, length, override %
+    assert re.search(r"\| 8 \| no \| not run", text)  # missing fleet run
+    assert "2 AGV, CL=1 | not run" in text and "A2C (CL=10) | not run" in text
+    assert "93.17 / 3940.52" in text  # the paper's distilled SNN at the deployed k=7, 2 AGVs
+    assert (tmp_path / "out" / "cr_vs_timesteps.png").is_file()
