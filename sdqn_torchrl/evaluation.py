@@ -100,6 +100,14 @@ def _state_hash(td: TensorDictBase, width: int, cells: int) -> torch.Tensor:
     return h
 
 
+def _has_stateful_shield(env: EnvBase) -> bool:
+    """Whether a transform of ``env`` keeps hidden state across steps (the PIBT shield)."""
+    transform = getattr(env, "transform", None)
+    parts = list(transform) if transform is not None and hasattr(transform, "__iter__") else []
+    parts = parts or ([transform] if transform is not None else [])
+    return any(getattr(t, "fallback", None) == "pibt" for t in parts)
+
+
 @torch.no_grad()
 def evaluate_policy(
     env: EnvBase,
@@ -133,6 +141,9 @@ def evaluate_policy(
             (greedy) exploration mode.
         max_steps: step budget (default: the env's ``max_steps``).
         detect_cycles: stop repeating jobs early (only valid for deterministic policies).
+            Ignored (off) when ``env`` executes through a PIBT shield
+            (``SafetyFilter(fallback="pibt")``): its priorities are hidden state, so a repeated
+            (position, last position) state need not repeat the joint move.
         stall_steps: steps without progress after which a job is stopped.
         seed: reseeds the env before the reset (fresh, reproducible jobs).
         progress: show a tqdm bar.
@@ -163,6 +174,7 @@ def evaluate_policy(
             f"got {max_agent_actions}"
         )
     window = 5 * cells + 1  # one AGV has at most 5 * cells (position, last position) states
+    detect_cycles = detect_cycles and not _has_stateful_shield(env)
 
     if seed is not None:
         env.set_seed(seed)

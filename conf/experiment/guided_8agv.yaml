@@ -33,4 +33,5 @@ eval:
   max_steps: 8000
   safety_filter: true
   safety_fallback: pibt
+  pibt_age_fallback: 25  # an AGV 25 steps past its last goal follows PIBT (progress guarantee)
 threads: 1

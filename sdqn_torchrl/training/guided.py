@@ -430,10 +430,10 @@ def add_shield(env, fallback: str, **kwargs):
     return env
 
 
-def shield_kwargs(cfg: Any) -> dict:
+def shield_kwargs(cfg: Any, fallback: str) -> dict:
     """Extra :class:`SafetyFilter` arguments of ``cfg.eval`` (the PIBT age fallback, if any)."""
     age = getattr(cfg.eval, "pibt_age_fallback", None)
-    return {} if age is None else {"pibt_age_fallback": age}
+    return {} if age is None or fallback != "pibt" else {"pibt_age_fallback": age}
 
 
 def _preference_from_action(td: TensorDictBase, num_actions: int) -> None:
@@ -501,7 +501,7 @@ def dagger_pretrain(
         env = add_shield(
             make_env(cfg, cfg.env.num_envs, seed=cfg.seed + 7, device=device),
             shield,
-            **shield_kwargs(cfg),
+            **shield_kwargs(cfg, shield),
         )
     demo = TensorDictReplayBuffer(
         storage=LazyTensorStorage(max(algo.buffer_size, 1), device=device),
