@@ -167,6 +167,10 @@ class EvalConfig:
     # what replaces a colliding move: "stay" (the paper), "best_safe" (best safe action) or
     # "pibt" (the CS-PIBT shield: PIBT with the network's action values as preferences)
     safety_fallback: str = "stay"
+    # sdqn-eval: with a list, every policy is evaluated behind each of these shields ("stay",
+    # "best_safe", "pibt" = with pibt_age_fallback, "pibt:K" / "pibt:none" = that K) into
+    # shields.json / shields.md, with the override rate per busy agent-step
+    shields: list[str] = field(default_factory=list)
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
@@ -189,6 +193,9 @@ class CollectConfig:
     seed: int = 777  # neither the training nor the evaluation seed
     epsilon: float = 0.05
     heldout_fraction: float = 0.2
+    # collect behind the evaluation shield (eval.safety_fallback): a fleet policy visits the
+    # states of its deployment instead of early-job jams
+    shield: bool = False
 
 
 @dataclass

@@ -60,8 +60,17 @@ def convert_main(cfg: DictConfig) -> None:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 def evaluate_main(cfg: DictConfig) -> None:
-    from sdqn_torchrl.training.stages import stage_evaluate
+    from sdqn_torchrl.training.stages import stage_evaluate, stage_evaluate_shields
 
+    if cfg.eval.shields:  # every policy behind every shield -> shields.json / shields.md
+        data = stage_evaluate_shields(
+            cfg, _source(cfg), which=(cfg.policy,), shields=tuple(cfg.eval.shields)
+        )
+        result = {f"{p}/{s}": m for p, by in data["results"].items() for s, m in by.items()}
+        _print(
+            {k: {kk: vv for kk, vv in v.items() if kk != "jobs_detail"} for k, v in result.items()}
+        )
+        return
     result = stage_evaluate(cfg, _source(cfg), which=(cfg.policy,))
     _print({k: {kk: vv for kk, vv in v.items() if kk != "jobs_detail"} for k, v in result.items()})
 

@@ -31,7 +31,9 @@ def collect_trajectories(
 ) -> TensorDict:
     """Roll the greedy ``actor`` out in the training env and keep every agent's visited state.
 
-    The env is the training env of ``cfg`` (collision allowance, shaping, encoder). A small
+    The env is the training env of ``cfg`` (collision allowance, shaping, encoder), behind the
+    evaluation shield with ``cfg.collect.shield`` (a fleet policy then visits the states of its
+    deployment; the recorded action stays the network's own). A small
     ``epsilon`` of random actions widens the visited set around the greedy path (the SNN must also
     act right where the ANN's own rare mistakes lead). Idle agents (no task) are dropped.
 
@@ -48,7 +50,8 @@ def collect_trajectories(
         ``TensorDict`` ``[num_states]`` with ``observation`` (bool ``[C, H, W]``), ``q_values``
         (float ``[A]``) and ``action`` (the teacher's greedy action).
     """
-    env = make_env(cfg, cfg.env.num_envs, seed=seed, device=cfg.device)
+    shield = bool(getattr(cfg.collect, "shield", False))
+    env = make_env(cfg, cfg.env.num_envs, seed=seed, device=cfg.device, safety_filter=shield)
     gen = torch.Generator(device=cfg.device).manual_seed(seed)
     chunks, total = [], 0
     td = env.reset()
@@ -98,6 +101,7 @@ def dataset_settings(
         "num_agvs": int(cfg.env.num_agvs),
         "channels": list(cfg.encoder.channels),
         "pod_map": bool(cfg.encoder.pod_map),
+        "shield": cfg.eval.safety_fallback if getattr(cfg.collect, "shield", False) else "none",
     }
 
 

@@ -44,6 +44,7 @@ __all__ = [
     "stage_distill",
     "stage_convert",
     "stage_evaluate",
+    "stage_evaluate_shields",
     "stage_export",
     "build_snn",
     "summary_table",
@@ -483,4 +484,93 @@ def summary_table(run_dir: Path) -> str:
         add("export", "CR discretized (8-bit)", e["cr_discretized"])
         if "nir_exact" in e:
             add("export", "NIR round trip exact", e["nir_exact"])
+    return "\n".join(lines) + "\n"
+
+
+def _shield_spec(cfg: Any, name: str) -> tuple[str, int | None]:
+    """``"stay" | "best_safe" | "pibt" | "pibt:K" | "pibt:none"`` -> (fallback, age fallback)."""
+    if name in ("stay", "best_safe"):
+        return name, None
+    if name == "pibt":
+        return "pibt", cfg.eval.pibt_age_fallback
+    if name.startswith("pibt:"):
+        k = name.split(":", 1)[1]
+        if k == "none" or k.isdigit():
+            return "pibt", None if k == "none" else int(k)
+    raise ValueError(
+        f"eval.shields entries must be 'stay', 'best_safe', 'pibt', 'pibt:<K>' or 'pibt:none', "
+        f"got {name!r}"
+    )
+
+
+def stage_evaluate_shields(
+    cfg: Any,
+    run_dir: Path,
+    which: tuple[str, ...] = ("ann", "snn"),
+    shields: tuple[str, ...] = ("stay", "best_safe", "pibt"),
+) -> dict:
+    """Every policy of ``which`` behind every shield of ``shields`` on the evaluation jobs.
+
+    Writes ``shields.json`` (merged with an existing one) and ``shields.md``. Next to the job
+    metrics each row has ``override_rate``: the shield's overrides per busy agent-step (summed
+    over jobs): a shield that overrides most actions is a planner, not a learned policy.
+    """
+    from sdqn_torchrl.training.guided import add_shield
+
+    path = run_dir / "shields.json"
+    data = json.loads(path.read_text()) if path.exists() else {}
+    results = data.setdefault("results", {})
+    teacher = load_qnet(cfg, run_dir / "policy.pt")
+    actor = make_qvalue_actor(teacher, cfg.env.num_actions)
+    for name in which:
+        if name == "ann":
+            policy = actor
+        elif name == "student":
+            policy = make_qvalue_actor(load_qnet(cfg, run_dir / "student.pt"), cfg.env.num_actions)
+        elif name == "snn":
+            policy = to_spiking_policy(actor, snn=load_snn(cfg, run_dir))
+        else:
+            raise ValueError(f"policy must be 'ann', 'student' or 'snn', got {name!r}")
+        for shield in shields:
+            fallback, age = _shield_spec(cfg, shield)
+            seed_everything(cfg.eval.seed)
+            env = add_shield(
+                make_eval_env(cfg, safety_filter=False),
+                fallback,
+                **({"pibt_age_fallback": age} if fallback == "pibt" else {}),
+            )
+            metrics = evaluate_policy(
+                env,
+                policy,
+                seed=cfg.eval.seed,
+                progress=cfg.progress,
+                max_agent_actions=cfg.eval.max_agent_actions,
+            )
+            summary = metrics.summary()
+            busy_steps = sum(metrics.agent_actions)
+            summary["override_rate"] = (
+                sum(metrics.safety_overrides) / busy_steps if busy_steps else float("nan")
+            )
+            summary.update(fallback=fallback, pibt_age_fallback=age, seed=cfg.eval.seed)
+            results.setdefault(name, {})[shield] = {**summary, "jobs_detail": metrics.to_dict()}
+    path.write_text(json.dumps(data, indent=2, default=float))
+    (run_dir / "shields.md").write_text(shields_table(data))
+    return data
+
+
+def shields_table(data: dict) -> str:
+    """Markdown table of a ``shields.json``."""
+    lines = [
+        "| policy | shield | jobs | completion | finished | action length | makespan | "
+        "override rate (per busy agent-step) | collisions / job |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for policy, by_shield in data.get("results", {}).items():
+        for shield, m in by_shield.items():
+            lines.append(
+                f"| {policy} | {shield} | {m['jobs']} | {100 * m['completion_degree']:.2f}% | "
+                f"{round(m['finished_fraction'] * m['jobs'])}/{m['jobs']} | "
+                f"{m['action_length']:.1f} | {m['makespan']:.1f} | "
+                f"{100 * m['override_rate']:.2f}% | {m['collisions']:.1f} |"
+            )
     return "\n".join(lines) + "\n"

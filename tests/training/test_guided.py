@@ -175,3 +175,24 @@ def test_stay_teacher_labels_stay_only_when_nobody_enters():
     assert moves[..., STAY].all()  # all stay: nobody enters anybody's cell
     # other moves of equal distance-to-go as staying do not exist on a grid (parity)
     assert not moves[..., :STAY].any()
+
+
+@pytest.mark.slow
+def test_shield_evaluation_reports_override_rates(tmp_path, tiny):
+    from sdqn_torchrl.training import train_dqn
+    from sdqn_torchrl.training.stages import stage_evaluate_shields
+
+    cfg = tiny(guided=True, demo_frames=64, bc_updates=2, bc_updates_per_round=2, total_frames=0)
+    cfg.env.num_agvs = 2
+    cfg.env.num_actions = 5
+    train_dqn(cfg, tmp_path)
+    cfg.eval.max_steps = 60
+    data = stage_evaluate_shields(cfg, tmp_path, which=("ann",), shields=("stay", "pibt:25"))
+    rows = data["results"]["ann"]
+    assert set(rows) == {"stay", "pibt:25"}
+    for m in rows.values():
+        assert 0.0 <= m["override_rate"] <= 1.0 and m["collisions"] == 0
+    assert rows["pibt:25"]["pibt_age_fallback"] == 25
+    assert "pibt:25" in (tmp_path / "shields.md").read_text()
+    with pytest.raises(ValueError, match="eval.shields"):
+        stage_evaluate_shields(cfg, tmp_path, which=("ann",), shields=("astar",))
