@@ -142,6 +142,7 @@ class AlgoConfig:
     dagger_shield: str = "none"
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
     bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
+    init_from: str | None = None  # policy.pt to start from (e.g. another fleet size's network)
     # policy-gradient baselines (ppo, a2c)
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.01

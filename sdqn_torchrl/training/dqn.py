@@ -257,6 +257,10 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     layout = env.base_env.layout
     num_actions = cfg.env.num_actions
     net = build_qnet(cfg, observation_channels(cfg), num_actions, layout.shape).to(device)
+    if getattr(algo, "init_from", None):  # warm start, e.g. from another fleet size's network
+        from sdqn_torchrl.training.checkpointing import load_policy_weights
+
+        load_policy_weights(algo.init_from, net)
     if device.type == "cpu":
         net.channels_last_()
     actor = make_qvalue_actor(net, num_actions)
