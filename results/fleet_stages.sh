@@ -11,7 +11,7 @@ sdqn-distill "${COMMON[@]}" collect.num_states=40000 collect.shield=true distill
 sdqn-convert "${COMMON[@]}" collect.num_states=40000 collect.shield=true \
   convert.sweep_spike_modes=[multi] convert.sweep_states=2000 \
   convert.sweep_timesteps=[1,2,4,8,16,32] convert.sweep_timesteps_states=500
-for POLICY in snn ann; do
+for POLICY in snn ann pibt; do
   sdqn-eval "${COMMON[@]}" collect.num_states=40000 collect.shield=true policy=$POLICY \
     eval.seed=$TEST_SEED eval.jobs=5 eval.shields=[pibt,stay,best_safe]
 done

@@ -489,7 +489,7 @@ def summary_table(run_dir: Path) -> str:
 
 def _shield_spec(cfg: Any, name: str) -> tuple[str, int | None]:
     """``"stay" | "best_safe" | "pibt" | "pibt:K" | "pibt:none"`` -> (fallback, age fallback)."""
-    if name in ("stay", "best_safe"):
+    if name in ("stay", "best_safe", "none"):
         return name, None
     if name == "pibt":
         return "pibt", cfg.eval.pibt_age_fallback
@@ -520,8 +520,9 @@ def stage_evaluate_shields(
     path = run_dir / "shields.json"
     data = json.loads(path.read_text()) if path.exists() else {}
     results = data.setdefault("results", {})
-    teacher = load_qnet(cfg, run_dir / "policy.pt")
-    actor = make_qvalue_actor(teacher, cfg.env.num_actions)
+    actor = None
+    if set(which) - {"pibt"}:
+        actor = make_qvalue_actor(load_qnet(cfg, run_dir / "policy.pt"), cfg.env.num_actions)
     for name in which:
         if name == "ann":
             policy = actor
@@ -529,22 +530,26 @@ def stage_evaluate_shields(
             policy = make_qvalue_actor(load_qnet(cfg, run_dir / "student.pt"), cfg.env.num_actions)
         elif name == "snn":
             policy = to_spiking_policy(actor, snn=load_snn(cfg, run_dir))
+        elif name == "pibt":  # the planner itself on the same jobs: the baseline row
+            from sdqn_torchrl.modules.pibt import PIBTPolicy
+
+            policy = PIBTPolicy(cfg.env.layout, seed=cfg.seed)
         else:
-            raise ValueError(f"policy must be 'ann', 'student' or 'snn', got {name!r}")
-        for shield in shields:
+            raise ValueError(f"policy must be 'ann', 'student', 'snn' or 'pibt', got {name!r}")
+        for shield in shields if name != "pibt" else ("none",):
             fallback, age = _shield_spec(cfg, shield)
             seed_everything(cfg.eval.seed)
-            env = add_shield(
-                make_eval_env(cfg, safety_filter=False),
-                fallback,
-                **({"pibt_age_fallback": age} if fallback == "pibt" else {}),
-            )
+            env = make_eval_env(cfg, safety_filter=False)
+            if fallback != "none":
+                kwargs = {"pibt_age_fallback": age} if fallback == "pibt" else {}
+                env = add_shield(env, fallback, **kwargs)
             metrics = evaluate_policy(
                 env,
                 policy,
                 seed=cfg.eval.seed,
                 progress=cfg.progress,
                 max_agent_actions=cfg.eval.max_agent_actions,
+                detect_cycles=name != "pibt",  # the planner keeps priorities: not a function
             )
             summary = metrics.summary()
             busy_steps = sum(metrics.agent_actions)
