@@ -26,6 +26,7 @@ __all__ = [
     "ExportConfig",
     "RolloutConfig",
     "TrainConfig",
+    "ReportConfig",
     "register_configs",
 ]
 
@@ -142,6 +143,7 @@ class AlgoConfig:
     dagger_shield: str = "none"
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
     bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
+    init_from: str | None = None  # policy.pt to start from (e.g. another fleet size's network)
     # policy-gradient baselines (ppo, a2c)
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.01
@@ -178,6 +180,10 @@ class EvalConfig:
     # what replaces a colliding move: "stay" (the paper), "best_safe" (best safe action) or
     # "pibt" (the CS-PIBT shield: PIBT with the network's action values as preferences)
     safety_fallback: str = "stay"
+    # sdqn-eval: with a list, every policy is evaluated behind each of these shields ("stay",
+    # "best_safe", "pibt" = with pibt_age_fallback, "pibt:K" / "pibt:none" = that K) into
+    # shields.json / shields.md, with the override rate per busy agent-step
+    shields: list[str] = field(default_factory=list)
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
@@ -205,6 +211,9 @@ class CollectConfig:
     heldout_fraction: float = 0.2
     split_seed: int = 0
     dedup: bool = False  # drop held-out states that also occur in the training split
+    # collect behind the evaluation shield (eval.safety_fallback): a fleet policy visits the
+    # states of its deployment instead of early-job jams
+    shield: bool = False
 
 
 @dataclass
@@ -308,9 +317,31 @@ class TrainConfig:
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the run
 
 
+@dataclass
+class ReportConfig:
+    """``sdqn-report``: which run directories feed the paper's tables (``conf/report/*.yaml``).
+
+    ``fleet_runs``: fleet size -> run directory (``conversion*.csv``, ``shields.json`` /
+    ``evaluation.json``, ``snn.json``, ``export/``), ``null`` = not run. ``cl_runs``: entries
+    ``{agvs, cl, eval_csv}``. ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
+    paper's own numbers (``table1``, ``table2``, ``table3``), transcribed as data.
+    """
+
+    out_dir: str = "results/paper"
+    timesteps: int = 4
+    scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0, 7.0])
+    fleet_runs: dict[str, Any] = field(default_factory=dict)
+    cl_runs: list[Any] = field(default_factory=list)
+    algorithm_runs: dict[str, Any] = field(default_factory=dict)
+    latency: str | None = None
+    planners: list[str] = field(default_factory=list)
+    paper: dict[str, Any] = field(default_factory=dict)
+
+
 def register_configs() -> None:
     """Register the schemas in Hydra's ConfigStore (idempotent)."""
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=TrainConfig)
+    cs.store(name="base_report", node=ReportConfig)

@@ -46,7 +46,9 @@ def collect_trajectories(
     ``collect`` job stream (:func:`~sdqn_torchrl.streams.stream_seed` of ``seed``): none of
     its jobs is a training, validation or test job. A small ``epsilon`` of random actions widens
     the visited set around the greedy path (the SNN must also act right where the ANN's own rare
-    mistakes lead). Idle agents (no task) are dropped.
+    mistakes lead). Idle agents (no task) are dropped. With ``cfg.collect.shield`` the env runs
+    behind the evaluation shield (a fleet policy then visits the states of its deployment; the
+    recorded action stays the network's own).
 
     Every state carries the ``episode`` (one job of one warehouse, until its episode ends) it
     came from, and the dataset is split **by episode** (:func:`split_by_episode`): whole
@@ -81,7 +83,10 @@ def collect_trajectories(
     split_seed = int(getattr(collect, "split_seed", 0) if split_seed is None else split_seed)
     dedup = bool(getattr(collect, "dedup", False) if dedup is None else dedup)
     n_envs = int(cfg.env.num_envs)
-    env = make_env(cfg, n_envs, seed=stream_seed("collect", seed), device=cfg.device)
+    shield = bool(getattr(collect, "shield", False))
+    env = make_env(
+        cfg, n_envs, seed=stream_seed("collect", seed), device=cfg.device, safety_filter=shield
+    )
     gen = torch.Generator(device=cfg.device).manual_seed(seed)
     chunks, total = [], 0
     td = env.reset()
@@ -231,6 +236,7 @@ def dataset_settings(
         "num_agvs": int(cfg.env.num_agvs),
         "channels": list(cfg.encoder.channels),
         "pod_map": bool(cfg.encoder.pod_map),
+        "shield": cfg.eval.safety_fallback if getattr(cfg.collect, "shield", False) else "none",
     }
 
 
