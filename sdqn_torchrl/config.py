@@ -24,7 +24,9 @@ __all__ = [
     "DistillConfig",
     "ConvertConfig",
     "ExportConfig",
+    "RolloutConfig",
     "TrainConfig",
+    "ReportConfig",
     "register_configs",
 ]
 
@@ -80,6 +82,10 @@ class EncoderConfig:
         default_factory=lambda: ["position", "last_position", "target", "loaded", "others"]
     )
     pod_map: bool = False  # extra plane with the pods on their spots (off in the paper)
+    # fleet planes (off in the paper; BinaryMapEncoder.FLEET_CHANNELS), appended after pod_map
+    others_loaded: bool = False  # cells of the other loaded AGVs
+    others_targets: bool = False  # targets of the other busy AGVs
+    higher_priority: bool = False  # other busy AGVs with more steps since their last goal
 
 
 @dataclass
@@ -131,6 +137,13 @@ class AlgoConfig:
     margin_weight: float = 0.0  # DQfD large-margin loss on expert samples (0: off)
     margin: float = 0.8
     demo_batch_fraction: float = 0.25  # share of each batch drawn from the expert buffer
+    # who labels the visited states (training/guided.py TEACHERS): "shortest_path" | "pibt"
+    teacher: str = "shortest_path"
+    # the shield the DAgger rollouts execute through: "none" | "stay" | "best_safe" | "pibt"
+    dagger_shield: str = "none"
+    dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
+    bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
+    init_from: str | None = None  # policy.pt to start from (e.g. another fleet size's network)
     # policy-gradient baselines (ppo, a2c)
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.01
@@ -142,19 +155,39 @@ class AlgoConfig:
 
 @dataclass
 class EvalConfig:
-    """Greedy evaluation on fresh jobs, every ``every_frames`` frames."""
+    """Greedy evaluation on fresh jobs: validation jobs decide, test jobs report.
+
+    Job streams (``sdqn_torchrl/streams.py``): the validation jobs (``jobs`` of them, base seed
+    ``validation_seed``) are the periodic evaluation of ``eval.csv`` every ``every_frames``
+    frames and every decision taken on job metrics (keep-best ``policy_best.pt``, stopping
+    behaviour cloning); the test jobs (``test_jobs``, base seed ``test_seed``) are used only for
+    reported numbers (``sdqn-eval``, the pipeline's evaluate stage). ``seed`` is the removed
+    single seed of both: setting it fails with a message naming the two keys.
+    """
 
     every_frames: int = 20_000
-    jobs: int = 5  # fresh jobs (parallel warehouses)
+    jobs: int = 5  # validation jobs (parallel warehouses)
+    test_jobs: int = 10  # test jobs of the reported numbers
+    # A job stops at whichever cap comes first: max_steps env steps, or max_agent_actions
+    # actions summed over the AGVs that have a task (the paper's action length; its unfinished
+    # 8-AGV run stops at ~18,000 of them, whatever the fleet size). null: no agent-action cap.
     max_steps: int = 8_000
-    seed: int = 12_345
+    max_agent_actions: int | None = 18_000
+    validation_seed: int = 12_345
+    test_seed: int = 54_321
+    seed: int | None = None  # removed (selected and reported on the same jobs): an error if set
     safety_filter: bool = False
     # what replaces a colliding move: "stay" (the paper), "best_safe" (best safe action) or
     # "pibt" (the CS-PIBT shield: PIBT with the network's action values as preferences)
     safety_fallback: str = "stay"
+    # sdqn-eval: with a list, every policy is evaluated behind each of these shields ("stay",
+    # "best_safe", "pibt" = with pibt_age_fallback, "pibt:K" / "pibt:none" = that K) into
+    # shields.json / shields.md, with the override rate per busy agent-step
+    shields: list[str] = field(default_factory=list)
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
+    output_suffix: str = ""  # sdqn-eval / evaluate stage writes evaluation<suffix>.json
 
 
 @dataclass
@@ -171,9 +204,16 @@ class CollectConfig:
     """Trajectory dataset of the trained policy (the SNN stage's states)."""
 
     num_states: int = 60_000
-    seed: int = 777  # neither the training nor the evaluation seed
+    seed: int = 777  # base seed of the "collect" job stream (sdqn_torchrl/streams.py)
     epsilon: float = 0.05
+    # the held-out split is by episode (whole trajectories on one side), drawn at collection
+    # time with split_seed and recorded in dataset.json; later stages refuse another fraction/seed
     heldout_fraction: float = 0.2
+    split_seed: int = 0
+    dedup: bool = False  # drop held-out states that also occur in the training split
+    # collect behind the evaluation shield (eval.safety_fallback): a fleet policy visits the
+    # states of its deployment instead of early-job jams
+    shield: bool = False
 
 
 @dataclass
@@ -205,8 +245,10 @@ class ConvertConfig:
     sweep_scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0, 7.0])
     sweep_timesteps: list[int] = field(default_factory=lambda: [1, 2, 4, 8, 16, 32, 64, 128])
     sweep_spike_modes: list[str] = field(default_factory=lambda: ["multi", "single"])
-    sweep_states: int = 4_000  # held-out states used by the k / spike-mode sweeps
+    sweep_states: int = 4_000  # held-out states of the k / spike-mode sweeps and snn.json (0: all)
     sweep_timesteps_states: int = 1_000  # held-out states of the (costly) T sweep
+    # files conversion<suffix>.md/.csv, snn<suffix>.json, cr_vs_timesteps<suffix>.png
+    output_suffix: str = ""
 
 
 @dataclass
@@ -218,6 +260,25 @@ class ExportConfig:
     speck_device: str = "speck2fmodule"
     deploy: bool = False  # needs SynSense's samna SDK and a device
     energy_states: int = 512
+
+
+@dataclass
+class RolloutConfig:
+    """``sdqn-rollout``: an animation of one job driven by a policy (``policy``, ``planner``)."""
+
+    steps: int = 300  # env steps animated (0: until the job ends, at most eval.max_steps)
+    every: int = 1  # draw every n-th step
+    job_seed: int | None = None  # the job (env seed); default: eval.seed
+    safety_filter: bool | None = (
+        None  # None: as sdqn-eval (ann/planner: eval.safety_filter; student/snn: on)
+    )
+    out: str | None = (
+        None  # path stem of .gif/.mp4/.png; default: <source or Hydra dir>/rollout_<policy>
+    )
+    fps: int = 10
+    cell_pixels: int = 0  # 0: the smallest cell size giving a grid of at least 512 px
+    mp4: bool = True  # also an MP4 when imageio's ffmpeg plugin (imageio-ffmpeg) is installed
+    png_step: int = -1  # index of the drawn frame also saved as PNG (-1: the last one)
 
 
 @dataclass
@@ -237,11 +298,17 @@ class TrainConfig:
     distill: DistillConfig = field(default_factory=DistillConfig)
     convert: ConvertConfig = field(default_factory=ConvertConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
     source: str | None = None  # run directory holding an earlier stage's artefacts
-    policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"
+    policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"; sdqn-rollout also "planner"
+    planner: str = "shortest_path"  # sdqn-rollout policy=planner: shortest_path|pibt|token_passing
     experiment: str = "custom"
     seed: int = 0
     device: str = "cpu"
+    # compute dtype of the ANN's forward passes in training (collection, updates, evaluation):
+    # "auto" (bf16 on CUDA or a CPU with AMX / AVX-512-BF16, else fp32), "fp32" or "bf16"
+    # (training/precision.py). Weights, optimizer state, targets and losses stay fp32.
+    precision: str = "auto"
     threads: int = 0  # torch threads (0: leave torch's default)
     checkpoint_every_frames: int = 50_000
     save_buffer: bool = False
@@ -250,9 +317,31 @@ class TrainConfig:
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the run
 
 
+@dataclass
+class ReportConfig:
+    """``sdqn-report``: which run directories feed the paper's tables (``conf/report/*.yaml``).
+
+    ``fleet_runs``: fleet size -> run directory (``conversion*.csv``, ``shields.json`` /
+    ``evaluation.json``, ``snn.json``, ``export/``), ``null`` = not run. ``cl_runs``: entries
+    ``{agvs, cl, eval_csv}``. ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
+    paper's own numbers (``table1``, ``table2``, ``table3``), transcribed as data.
+    """
+
+    out_dir: str = "results/paper"
+    timesteps: int = 4
+    scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0, 7.0])
+    fleet_runs: dict[str, Any] = field(default_factory=dict)
+    cl_runs: list[Any] = field(default_factory=list)
+    algorithm_runs: dict[str, Any] = field(default_factory=dict)
+    latency: str | None = None
+    planners: list[str] = field(default_factory=list)
+    paper: dict[str, Any] = field(default_factory=dict)
+
+
 def register_configs() -> None:
     """Register the schemas in Hydra's ConfigStore (idempotent)."""
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=TrainConfig)
+    cs.store(name="base_report", node=ReportConfig)
