@@ -8,12 +8,14 @@ finished jobs where marked), and planner milliseconds per batched step (all jobs
 one call) next to the rest of the step (env + bookkeeping) measured in the same run.
 
 Caps: on ``paper`` a job stops at 18,000 busy-AGV actions (``eval.max_agent_actions``, the
-paper's cap); on ``large`` at ``--large-max-steps`` env steps (64 AGVs need ~30,000 actions);
+paper's cap); on other maps at ``--large-max-steps`` env steps (64 AGVs need ~30,000 actions);
 every job also stops after ``--stall-steps`` steps without a goal. A planner that is not
 installed (e.g. ``pibt`` before its branch is merged) is skipped with a note.
 
     python benchmarks/planner_job.py                      # writes results/planner_job.md + .csv
     python benchmarks/planner_job.py --planners token_passing --rows paper:8 large:64
+    python benchmarks/planner_job.py --planners pibt token_passing --rows grid64:128 \
+        --out results/planner_job_grid64.md          # a generated 64x64 map, 128 AGVs
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from sdqn_torchrl.envs import RMFSEnv
+from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout
 from sdqn_torchrl.evaluation import evaluate_policy
 
 PLANNERS = {
@@ -39,6 +41,11 @@ PLANNERS = {
     "token_passing": ("sdqn_torchrl.modules.token_passing", "TokenPassingPolicy"),
 }
 ROWS = ["paper:1", "paper:2", "paper:4", "paper:8", "large:16", "large:32", "large:64"]
+#: generated maps usable in --rows next to the shipped layout names
+GENERATED = {
+    # 64x64, 1,764 pods, 12 stations, 128 start cells
+    "grid64": lambda: WarehouseLayout.grid(21, 21, stations=12, start_cells=128, name="grid64"),
+}
 
 
 class Timed(TensorDictModuleBase):
@@ -91,12 +98,16 @@ def main(argv: list[str] | None = None) -> None:
         if cls is None:
             continue
         for row in args.rows:
-            layout, agvs = row.split(":")
+            layout, agvs = row.rsplit(":", 1)
             agvs = int(agvs)
             paper_like = layout == "paper"
             max_steps = args.paper_max_steps if paper_like else args.large_max_steps
             env = RMFSEnv(
-                layout, num_agvs=agvs, batch_size=[args.jobs], seed=0, max_steps=max_steps
+                GENERATED[layout]() if layout in GENERATED else layout,
+                num_agvs=agvs,
+                batch_size=[args.jobs],
+                seed=0,
+                max_steps=max_steps,
             )
             policy = Timed(cls(env.layout))
             start = time.perf_counter()
@@ -153,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
         "Action length = sum of the actions (waits included) of AGVs that have a task, until "
         "the job is done (the paper's metric); action length, makespan and moves are means "
         "over finished jobs. Caps: `paper` jobs stop at "
-        f"{args.max_agent_actions:,} busy-AGV actions, `large` jobs at "
+        f"{args.max_agent_actions:,} busy-AGV actions, jobs on other maps at "
         f"{args.large_max_steps:,} env steps; any job after {args.stall_steps:,} steps without a "
         "goal. Planner ms = one call for the whole row's batch of jobs (first call excluded); "
         "rest ms = the env step and the evaluation's bookkeeping, same run. Timings on a shared "

@@ -280,7 +280,7 @@ def _reset_env(b, t, pos, res_t, hold_from, hold_by, p_len, hold_cell, retired):
 @numba.njit(cache=True)
 def _tp_step(
     pos, target, loaded, phase, steps,
-    nbr, passable, tindex, dist, safe_park, is_pod,
+    nbr, passable, tindex, dist, safe_park,
     res_t, res_a, hold_from, hold_by, paths, p_t0, p_len, hold_cell,
     pod_of, prev_phase, prev_target, last_t, retired,
     seen, parent, stamp, heap_key, heap_val, max_expansions, action, stats,
@@ -556,7 +556,7 @@ class TokenPassingPolicy(TensorDictModuleBase):
         action = np.empty((n, agents), np.int64)
         _tp_step(
             cells(self.position_key), cells(self.target_key), loaded.astype(np.bool_), phase, steps,
-            self._nbr, self._passable, self._tindex, self._dist, self._safe_park, self._is_pod,
+            self._nbr, self._passable, self._tindex, self._dist, self._safe_park,
             s["res_t"], s["res_a"], s["hold_from"], s["hold_by"], s["paths"], s["p_t0"],
             s["p_len"], s["hold_cell"], s["pod_of"], s["prev_phase"], s["prev_target"],
             s["last_t"], s["retired"], self._seen, self._parent, self._stamp, self._heap_key,
