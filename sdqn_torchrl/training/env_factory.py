@@ -14,7 +14,9 @@ from sdqn_torchrl.transforms import (
     DistanceShaping,
     SafetyFilter,
     StallLimit,
+    StepsSinceGoal,
 )
+from sdqn_torchrl.transforms.encoding import FLEET_CHANNELS
 
 __all__ = ["make_env", "make_eval_env", "observation_channels"]
 
@@ -22,7 +24,10 @@ __all__ = ["make_env", "make_eval_env", "observation_channels"]
 def observation_channels(cfg: Any) -> int:
     """Number of planes the encoder of ``cfg`` produces (the Q-network's ``in_channels``)."""
     channels = list(cfg.encoder.channels)
-    return len(channels) + int(bool(cfg.encoder.pod_map) and "pod_map" not in channels)
+    switches = ("pod_map", *FLEET_CHANNELS)
+    return len(channels) + sum(
+        bool(getattr(cfg.encoder, name, False)) and name not in channels for name in switches
+    )
 
 
 def make_env(
@@ -103,12 +108,16 @@ def make_env(
                 distance_fields=fields,
             )
         )
+    fleet = {name: bool(getattr(cfg.encoder, name, False)) for name in FLEET_CHANNELS}
+    if fleet["higher_priority"] or "higher_priority" in cfg.encoder.channels:
+        transforms.append(StepsSinceGoal())  # the priority plane's per-agent age
     transforms.append(
         BinaryMapEncoder(
             base.layout.shape,
             channels=list(cfg.encoder.channels),
             pod_map=cfg.encoder.pod_map,
             dtype=torch.bool,
+            **fleet,
         )
     )
     # row-wise partial-reset merges: the collision limit resets some warehouse almost every step
@@ -116,18 +125,34 @@ def make_env(
 
 
 def make_eval_env(
-    cfg: Any, *, safety_filter: bool | None = None, device: str | torch.device | None = None
+    cfg: Any,
+    *,
+    safety_filter: bool | None = None,
+    device: str | torch.device | None = None,
+    stream: str = "validation",
 ) -> RowMergeTransformedEnv:
-    """The evaluation env: ``cfg.eval.jobs`` fresh jobs (seed ``cfg.eval.seed``), no collision
-    limit and no shaping (collisions are counted, not ended on), the safety filter if asked
-    (default: ``cfg.eval.safety_filter``)."""
-    return make_env(
+    """The evaluation env of a job stream: no collision limit and no shaping (collisions are
+    counted, not ended on), the safety filter if asked (default: ``cfg.eval.safety_filter``).
+
+    ``stream="validation"`` (default): ``cfg.eval.jobs`` jobs of base seed
+    ``cfg.eval.validation_seed``, the jobs every selection decision is made on.
+    ``stream="test"``: ``cfg.eval.test_jobs`` jobs of base seed ``cfg.eval.test_seed``, for
+    reported numbers only. Seeds: :func:`sdqn_torchrl.streams.eval_stream`. The env's
+    ``job_stream`` attribute is ``(stream, env seed)``: pass the seed to
+    ``evaluate_policy(seed=...)`` so every evaluation replays the same jobs.
+    """
+    from sdqn_torchrl.streams import eval_stream
+
+    seed, jobs = eval_stream(cfg, stream)
+    env = make_env(
         cfg,
-        cfg.eval.jobs,
-        seed=cfg.eval.seed,
+        jobs,
+        seed=seed,
         collision_limit=False,
         shaping=False,
         safety_filter=cfg.eval.safety_filter if safety_filter is None else safety_filter,
         device=device,
         max_steps=cfg.eval.max_steps,
     )
+    env.job_stream = (stream, seed)
+    return env
