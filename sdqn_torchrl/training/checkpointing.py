@@ -193,6 +193,11 @@ def resolve_resume(path: str | Path, quarantine: bool = False) -> Path:
                 f"checkpoint {str(path)!r} is damaged: {'; '.join(problems)}. Pass the run "
                 f"directory instead to resume from the newest complete checkpoint."
             )
+    if path.is_dir() and path.name == "checkpoints" and not _rotated(path):
+        raise CheckpointMismatchError(
+            f"no checkpoint under {str(path)!r} yet: the run stopped before its first checkpoint "
+            f"(checkpoint_every_frames). Start it again without resume="
+        )
     try:
         return resolve_checkpoint_path(path)
     except Exception as err:  # torchrl raises various errors on empty / foreign folders
@@ -262,8 +267,11 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
     from torchrl.checkpoint import RunCheckpointer
 
     resume_path = resolve_resume(cfg.resume, quarantine=True) if cfg.resume else None
+    # temporaries of a killed save, whether this run resumes or starts again in the same place
+    rotation_dir = resume_path.parent if resume_path is not None else Path(run_dir) / "checkpoints"
+    if rotation_dir.is_dir():
+        _clean_partial_saves(rotation_dir)
     if resume_path is not None:
-        _clean_partial_saves(resume_path.parent)
         check_architecture(resume_path, architecture)
     checkpointer = RunCheckpointer(
         checkpoint,

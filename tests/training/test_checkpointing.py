@@ -95,3 +95,18 @@ def test_legacy_checkpoint_without_integrity_file_still_resumes(tmp_path, caplog
     with caplog.at_level(logging.WARNING):
         assert resolve_resume(tmp_path) == second
     assert "not verified" in caplog.text
+
+
+def test_a_fresh_start_in_a_killed_runs_directory_removes_its_temporaries(tmp_path):
+    from omegaconf import OmegaConf
+
+    from sdqn_torchrl.training.checkpointing import start_run_checkpointer
+
+    stale = tmp_path / "checkpoints" / ".checkpoint-000000000128.partial-0123456789ab"
+    stale.mkdir(parents=True)
+    cfg = OmegaConf.create({"resume": None, "checkpoint_every_frames": 10})
+    start_run_checkpointer(VerifiedCheckpoint(model=torch.nn.Linear(2, 1)), cfg, tmp_path, {})
+    assert not stale.exists()
+    # resuming that directory before any checkpoint exists says what to do
+    with pytest.raises(CheckpointMismatchError, match="before its first checkpoint"):
+        resolve_resume(tmp_path)
