@@ -24,7 +24,17 @@ from sdqn_torchrl._io import atomic_write_text
 from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
 
 
+def _threads(cfg: DictConfig) -> None:
+    # threads= must hold for every stage, not only training: on a shared machine torch's
+    # default (all cores, spinning OpenMP workers) can be several times slower than 1 thread
+    if cfg.threads:
+        import torch
+
+        torch.set_num_threads(int(cfg.threads))
+
+
 def _source(cfg: DictConfig) -> Path:
+    _threads(cfg)
     if not cfg.source:
         raise ValueError(
             "source=<run directory> is required: the directory written by sdqn-train or "
@@ -64,8 +74,17 @@ def convert_main(cfg: DictConfig) -> None:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 @user_errors("sdqn-eval")
 def evaluate_main(cfg: DictConfig) -> None:
-    from sdqn_torchrl.training.stages import stage_evaluate
+    from sdqn_torchrl.training.stages import stage_evaluate, stage_evaluate_shields
 
+    if cfg.eval.shields:  # every policy behind every shield -> shields.json / shields.md
+        data = stage_evaluate_shields(
+            cfg, _source(cfg), which=(cfg.policy,), shields=tuple(cfg.eval.shields)
+        )
+        result = {f"{p}/{s}": m for p, by in data["results"].items() for s, m in by.items()}
+        _print(
+            {k: {kk: vv for kk, vv in v.items() if kk != "jobs_detail"} for k, v in result.items()}
+        )
+        return
     result = stage_evaluate(cfg, _source(cfg), which=(cfg.policy,))
     _print({k: {kk: vv for kk, vv in v.items() if kk != "jobs_detail"} for k, v in result.items()})
 
@@ -100,6 +119,7 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> str:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 @user_errors("sdqn-pipeline")
 def pipeline_main(cfg: DictConfig) -> None:
+    _threads(cfg)
     run_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
     table = run_pipeline(cfg, run_dir)
     print(f"\nrun directory: {run_dir}\n")

@@ -25,7 +25,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.collectors import Collector
@@ -42,6 +41,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 from sdqn_torchrl._io import atomic_savefig, atomic_torch_save, atomic_write, atomic_write_json
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import DuelingQNet, PaperQNet
+from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
 from sdqn_torchrl.training.guided import (
@@ -49,8 +49,11 @@ from sdqn_torchrl.training.guided import (
     agents_to_samples,
     behaviour_cloning_step,
     dagger_pretrain,
+    make_bc_state,
     margin_loss,
 )
+from sdqn_torchrl.training.inference import InferencePolicy
+from sdqn_torchrl.training.precision import resolve_precision
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = [
@@ -252,13 +255,22 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             f"({cfg.env.num_envs}): each batch holds whole env steps of every warehouse"
         )
 
-    env = make_env(cfg, cfg.env.num_envs, seed=cfg.seed, device=device)
+    # training jobs: the "train" stream of seed (never a validation or test job)
+    env = make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
     eval_env = make_eval_env(cfg, device=device)
     layout = env.base_env.layout
     num_actions = cfg.env.num_actions
     net = build_qnet(cfg, observation_channels(cfg), num_actions, layout.shape).to(device)
+    if getattr(algo, "init_from", None):  # warm start, e.g. from another fleet size's network
+        from sdqn_torchrl.training.checkpointing import load_policy_weights
+
+        load_policy_weights(algo.init_from, net)
     if device.type == "cpu":
         net.channels_last_()
+    # bf16 autocast of every forward pass of this net (collection, updates, evaluation); its
+    # outputs, the targets, priorities, losses and the optimizer state stay fp32
+    precision = resolve_precision(getattr(cfg, "precision", "auto"), device)
+    net.set_precision(precision)
     actor = make_qvalue_actor(net, num_actions)
     flat_actor = make_qvalue_actor(net, num_actions, multi_agent=False)
     eps_start = float(algo.eps_start)
@@ -272,7 +284,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     modules: list[nn.Module] = [actor, egreedy]
     if algo.guided:
         modules.append(ExpertLabeller(layout, teacher=algo.teacher, seed=cfg.seed, device=device))
-    policy = TensorDictSequential(*modules)
+    # collection runs without autograd bookkeeping at all (the collector only disables grad)
+    policy = InferencePolicy(*modules)
 
     loss_module, target_updater, optimizer = build_dqn_objective(algo, flat_actor)
     buffer = build_replay_buffer(algo, device)
@@ -296,17 +309,29 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         run_state=run_state,
         architecture=architecture,
         rng=GlobalRNGState(),
-        config=_config_dict(cfg),
+        config={**_config_dict(cfg), "resolved_precision": precision},
     )
     if cfg.save_buffer:
         checkpoint.register("replay_buffer", buffer)
+    bc_state = None
+    if algo.guided and algo.bc_updates:
+        # behaviour cloning resumes with its own optimizer (and, like the replay buffer with
+        # save_buffer=true, its demonstration buffer); the round counter is in run_state
+        bc_state = make_bc_state(algo, net, device)
+        checkpoint.register("bc_optimizer", bc_state["optimizer"])
+        if cfg.save_buffer:
+            checkpoint.register("demo_buffer", bc_state["demo"])
     checkpointer = start_run_checkpointer(checkpoint, cfg, run_dir, architecture)
     logger = RunLogger(cfg.logger, run_dir, exp_name=str(cfg.experiment))
 
     def evaluate() -> dict:
         with set_exploration_type(ExplorationType.DETERMINISTIC):
+            # validation jobs: eval.csv, keep-best and stopping BC decide on them (never test)
             metrics = evaluate_policy(
-                eval_env, actor, seed=cfg.eval.seed, max_agent_actions=cfg.eval.max_agent_actions
+                eval_env,
+                actor,
+                seed=eval_env.job_stream[1],
+                max_agent_actions=cfg.eval.max_agent_actions,
             )
         row = {
             "frames": run_state["frames"],
@@ -345,6 +370,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
                 bar,
                 started,
                 log=lambda stats: logger.log_scalars(stats, step=run_state["frames"]),
+                bc_state=bc_state,
             )
             if not stop.requested:
                 run_state["phase"] = "rl"
@@ -435,8 +461,11 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             "frames": run_state["frames"],
             "updates": run_state["updates"],
             "bc_updates": run_state["bc_updates"],
+            "epsilon": float(egreedy.eps),
+            "next_eval": run_state["next_eval"],
             "wall_clock": round(run_state["wall_clock"], 1),
             "interrupted": stop.requested,
+            "precision": precision,
             "run_dir": str(run_dir),
         }
     )

@@ -105,17 +105,52 @@ def test_seeded_runs_are_reproducible(tmp_path, tiny):
     assert a["completion_degree"] == b["completion_degree"] and a["updates"] == b["updates"]
 
 
+def _weights(path):
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
 def test_resume_continues_the_run(tmp_path, tiny):
-    cfg = tiny()
-    cfg.algo.total_frames = 128
-    first = train_dqn(cfg, tmp_path)
-    cfg2 = tiny()
-    cfg2.algo.total_frames = 256
-    cfg2.resume = str(tmp_path)
-    second = train_dqn(cfg2, tmp_path)
-    assert second["frames"] == 256 and second["updates"] > first["updates"]
-    rows = (tmp_path / "eval.csv").read_text().strip().splitlines()
-    assert len(rows) == 3  # header + first run's final eval + resumed run's final eval
+    """An interrupted + resumed run against an uninterrupted one of the same config."""
+
+    def config(frames, resume=None):
+        cfg = tiny()
+        cfg.algo.total_frames = frames
+        cfg.eval.every_frames = 96
+        cfg.resume = None if resume is None else str(resume)
+        return cfg
+
+    whole = train_dqn(config(256), tmp_path / "whole")  # checkpoints at 128 and at the end
+    first = train_dqn(config(128), tmp_path / "part")
+    assert first["frames"] == 128
+    # restore both at frame 128 and stop at once: the interrupted run saved exactly the state the
+    # uninterrupted one had there (weights, epsilon, global RNG, evaluation schedule)
+    states = {}
+    for name in ("part", "whole"):
+        source = tmp_path / name / "checkpoints"
+        at_128 = next(p for p in sorted(source.iterdir()) if p.name.endswith("000000000128"))
+        restored = train_dqn(config(128, resume=at_128), tmp_path / f"restored_{name}")
+        states[name] = (
+            restored,
+            _weights(tmp_path / f"restored_{name}" / "policy.pt"),
+            torch.random.get_rng_state(),
+        )
+    (a, wa, rng_a), (b, wb, rng_b) = states["part"], states["whole"]
+    assert a["frames"] == b["frames"] == 128 and a["updates"] == b["updates"]
+    assert a["epsilon"] == b["epsilon"] and a["next_eval"] == b["next_eval"] == 160
+    assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert torch.equal(rng_a, rng_b)
+    # continuing the interrupted run reaches the uninterrupted one's counters and schedule
+    second = train_dqn(config(256, resume=tmp_path / "part"), tmp_path / "part")
+    assert (second["frames"], second["updates"]) == (whole["frames"], whole["updates"])
+    assert second["epsilon"] == whole["epsilon"] and second["next_eval"] == whole["next_eval"]
+
+    def eval_frames(run):
+        rows = (tmp_path / run / "eval.csv").read_text().strip().splitlines()[1:]
+        return [int(r.split(",")[0]) for r in rows]
+
+    # same evaluations at the same frames (plus the interrupted run's final one at 128)
+    assert eval_frames("whole") == [64, 192, 256]
+    assert eval_frames("part") == [64, 128, 192, 256]
 
 
 def test_resume_refuses_another_architecture(tmp_path, tiny):
@@ -173,3 +208,58 @@ def test_eval_log_keeps_every_column_in_the_newest_rows_order(tmp_path):
     assert reader.fieldnames == ["frames", "updates", "completion_degree", "legs_completed"]
     assert rows[0]["frames"] == "100" and rows[0]["legs_completed"] == ""
     assert rows[1]["completion_degree"] == "0.75"
+
+
+def test_dqn_target_bootstraps_through_a_collision_limit_truncation():
+    from sdqn_torchrl.training.dqn import build_dqn_objective
+
+    cfg = TrainConfig()
+    cfg.env.num_agvs = 2
+    cfg.collision.limit = 0
+    env = make_env(cfg, 1, seed=0)
+    td = env.reset()
+    mask = td["agents", "action_mask"]
+    blocked = (~mask).float().argmax(-1)
+    td["agents", "action"] = torch.stack([blocked[:, 0], torch.full_like(blocked[:, 0], 4)], -1)
+    step = env.step(td)
+    assert step["next", "done"].all()
+    samples = agents_to_samples(step)
+    assert samples["next", "done"].all()
+    assert not samples["next", "terminated"].any()  # both AGVs bootstrap
+    net = PaperQNet(5, 5)
+    loss, _, _ = build_dqn_objective(cfg.algo, make_qvalue_actor(net, 5, multi_agent=False))
+    boot = loss(samples.clone())["loss"]
+    cut = samples.clone()
+    cut["next", "terminated"] = torch.ones_like(cut["next", "terminated"])
+    # the truncated transition's target includes gamma * Q_target(next): it differs from a cut one
+    assert not torch.allclose(boot, loss(cut)["loss"])
+
+
+def test_resume_during_behaviour_cloning_restores_its_state(tmp_path, tiny):
+    import signal
+
+    from torchrl.checkpoint import Checkpoint
+
+    def config(resume=None):
+        cfg = tiny(guided=True, demo_frames=64, bc_updates=4, bc_updates_per_round=2)
+        cfg.encoder.pod_map = True
+        cfg.eval.every_frames = 64  # an evaluation after every DAgger round
+        cfg.resume = None if resume is None else str(resume)
+        return cfg
+
+    # interrupted (SIGINT) after the first round, during behaviour cloning
+    part = train_dqn(config(), tmp_path, on_eval=lambda row: signal.raise_signal(signal.SIGINT))
+    assert part["interrupted"] and part["bc_updates"] == 2
+    last = sorted((tmp_path / "checkpoints").iterdir())[-1]
+    opt = torch.optim.Adam(PaperQNet(6, 4).parameters())
+    run_state: dict = {}
+    Checkpoint(bc_optimizer=opt, run_state=run_state).load(
+        last, components={"bc_optimizer", "run_state"}
+    )
+    # the BC optimizer (2 Adam steps) and the DAgger round counter are in the checkpoint
+    assert run_state["phase"] == "bc" and run_state["dagger_rounds"] == 1
+    assert all(int(s["step"]) == 2 for s in opt.state_dict()["state"].values())
+    # resuming finishes behaviour cloning where it stopped: 2 more updates, then RL
+    whole = train_dqn(config(resume=tmp_path), tmp_path)
+    assert whole["bc_updates"] == 4 and not whole["interrupted"]
+    assert whole["frames"] == json.loads((tmp_path / "summary.json").read_text())["frames"]
