@@ -11,10 +11,11 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from sdqn_torchrl.apps._hydra import CONFIG_PATH
+from sdqn_torchrl.apps._hydra import CONFIG_PATH, user_errors
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="report/paper")
+@user_errors("sdqn-report")
 def main(cfg: DictConfig) -> None:
     from sdqn_torchrl.report import build_report
 

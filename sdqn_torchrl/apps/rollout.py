@@ -23,7 +23,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
+from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
 
 POLICIES = ("planner", "ann", "student", "snn")
 
@@ -135,6 +135,7 @@ def run_rollout(cfg: DictConfig, default_dir: Path) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-rollout")
 def main(cfg: DictConfig) -> None:
     default_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
     if cfg.policy == "ann" and not cfg.source:

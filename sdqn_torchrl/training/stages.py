@@ -748,8 +748,8 @@ def stage_evaluate_shields(
             )
             summary.update(fallback=fallback, pibt_age_fallback=age, seed=cfg.eval.seed)
             results.setdefault(name, {})[shield] = {**summary, "jobs_detail": metrics.to_dict()}
-    path.write_text(json.dumps(data, indent=2, default=float))
-    (run_dir / "shields.md").write_text(shields_table(data))
+    atomic_write_json(path, data, default=float)
+    atomic_write_text(run_dir / "shields.md", shields_table(data))
     return data
 
 

@@ -159,6 +159,13 @@ CASES = [
         r"policy must be 'ann', 'student' or 'snn'",
     ),
     (
+        "unknown_planner",
+        "rollout",
+        ["policy=planner", "planner=astar", "progress=false"],
+        2,
+        r"unknown planner 'astar'; choose one of",
+    ),
+    (
         "samna_placeholder",
         "export",
         [*STAGE, "export.deploy=true", "source={run}"],
@@ -172,6 +179,7 @@ _APPS = {
     "convert": ("sdqn-convert", "sdqn_torchrl.apps.stages", "convert_main"),
     "eval": ("sdqn-eval", "sdqn_torchrl.apps.stages", "evaluate_main"),
     "export": ("sdqn-export", "sdqn_torchrl.apps.stages", "export_main"),
+    "rollout": ("sdqn-rollout", "sdqn_torchrl.apps.rollout", "main"),
 }
 
 
@@ -243,7 +251,8 @@ def helper(work: Path, jobs: int = 2) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    import sdqn_torchrl.apps.stages  # noqa: F401  (import once, before forking)
+    import sdqn_torchrl.apps.rollout  # noqa: F401  (import once, before forking)
+    import sdqn_torchrl.apps.stages  # noqa: F401
     import sdqn_torchrl.apps.train  # noqa: F401
     import sdqn_torchrl.training.stages  # noqa: F401
 
