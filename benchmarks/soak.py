@@ -3,7 +3,8 @@
 Part 1 (``--agent-steps``, default 1e7 per configuration): ``paper`` with 8 AGVs and ``large``
 with 32 AGVs, each under (a) uniform random actions straight into the env (physics only),
 (b) uniform random actions behind the :class:`~sdqn_torchrl.transforms.SafetyFilter` (plus the
-"no stranding" invariant), (c) ``ShortestPathPolicy`` behind the filter (plus "no stranding").
+"no stranding" invariant), (c) a planner (``ShortestPathPolicy``, ``PIBTPolicy``: ``--policies shortest_path+filter
+pibt+filter``) behind the filter (plus "no stranding").
 Every transition is checked with :class:`~sdqn_torchrl.envs.invariants.InvariantChecker`;
 finished or truncated jobs reset in place. RSS is sampled as it goes.
 
@@ -66,16 +67,16 @@ class _Random(torch.nn.Module):
 def soak_env(layout: str, num_agvs: int, num_envs: int, policy: str, agent_steps: int, seed=0):
     from torchrl.envs import TransformedEnv
 
-    from sdqn_torchrl.modules import ShortestPathPolicy
+    from sdqn_torchrl.modules.planners import make_planner
     from sdqn_torchrl.transforms import SafetyFilter
 
     base = RMFSEnv(layout, num_agvs=num_agvs, batch_size=[num_envs], seed=seed, max_steps=2000)
     filtered = policy != "random"
     env = TransformedEnv(base, SafetyFilter()) if filtered else base
+    planner = policy.removesuffix("+filter")
+    # "<planner>+filter": make_planner's shortest_path | pibt | token_passing behind the filter
     actor = (
-        ShortestPathPolicy(base.layout, seed=seed)
-        if policy == "shortest_path+filter"
-        else _Random(5, seed)
+        _Random(5, seed) if planner == "random" else make_planner(planner, base.layout, seed=seed)
     )
     checker = InvariantChecker(base.layout, stranding=filtered)
     totals = dict.fromkeys(INVARIANTS, 0)
