@@ -15,6 +15,7 @@ Examples::
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import hydra
@@ -73,28 +74,129 @@ def export_main(cfg: DictConfig) -> None:
     _print(stage_export(cfg, _source(cfg)))
 
 
-def run_pipeline(cfg: DictConfig, run_dir: Path) -> str:
-    """train -> collect -> distill -> convert -> evaluate -> export; returns the summary table."""
+def _minutes(seconds: float) -> str:
+    return f"{int(seconds // 60)} min {seconds % 60:.0f} s" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def _stage_notes(name: str, result: dict, run_dir: Path) -> str:
+    """One line of what a stage achieved (the progress line after it)."""
+    if name == "train":
+        bc = f", {result.get('bc_updates', 0):,} behaviour-cloning updates" * bool(
+            result.get("bc_updates")
+        )
+        return (
+            f"{result.get('frames', 0):,} frames{bc}; last evaluation: completion "
+            f"{100 * result.get('completion_degree', float('nan')):.1f}%"
+        )
+    if name == "collect":
+        return f"{result['states']:,} states"
+    if name == "distill":
+        agreement = result.get("final_agreement", result.get("agreement"))
+        return f"held-out agreement {100 * agreement:.2f}%" if agreement is not None else "done"
+    if name == "convert":
+        return f"CR {100 * result['conversion_rate']:.2f}% on {result['states']:,} held-out states"
+    if name == "evaluate":
+        return ", ".join(
+            f"{k.upper()} completion {100 * v['completion_degree']:.1f}%" for k, v in result.items()
+        )
+    if name == "export":
+        return f"Speck {result['speck_verdict']}"
+    return "done"
+
+
+def headline(cfg: DictConfig, run_dir: Path, seconds: float | None = None) -> str:
+    """The newcomer's summary: ANN and SNN completion, CR, Speck verdict, where things are."""
+    lines = []
+    ev_path = run_dir / "evaluation.json"
+    ev = json.loads(ev_path.read_text()) if ev_path.exists() else {}
+    jobs = "test" if "test_seed" in cfg.eval else "evaluation"
+    lines += [
+        f"| policy ({jobs} jobs) | completion degree | jobs finished | action length | "
+        "collisions / job |",
+        "|---|---|---|---|---|",
+    ]
+    for key, label in (("ann", "ANN"), ("snn", "SNN")):
+        if key not in ev:
+            continue
+        r = ev[key]
+        if r.get("safety_filter"):
+            label += f" + safety filter ({cfg.eval.safety_fallback})"
+        finished = round(r["finished_fraction"] * r["jobs"])
+        length = r["action_length"]
+        length = f"{length:.1f}" if length == length else "-"
+        lines.append(
+            f"| {label} | {100 * r['completion_degree']:.1f}% | {finished}/{r['jobs']} | {length} "
+            f"| {r['collisions']:.1f} |"
+        )
+    lines.append("")
+    if (run_dir / "snn.json").exists():
+        s = json.loads((run_dir / "snn.json").read_text())
+        lines.append(
+            f"Conversion rate (ANN vs SNN argmax, T={s['timesteps']}, k={s['first_layer_scale']:g}, "
+            f"{s['spike_mode']}-spike, {s['states']:,} held-out states): "
+            f"{100 * s['conversion_rate']:.2f}%"
+        )
+    if (run_dir / "export" / "export.json").exists():
+        e = json.loads((run_dir / "export" / "export.json").read_text())
+        lines.append(
+            f"Speck: {e['speck_verdict']} (8-bit CR {100 * e['cr_discretized']:.2f}%; "
+            f"report: {run_dir / 'export' / 'speck_report.md'})"
+        )
+    figures = [p.name for p in sorted(run_dir.glob("*.png"))]
+    lines += [
+        f"Artefacts: {run_dir} (policy.pt, student.pt, snn.json, evaluation.json, export/, "
+        "pipeline_summary.md)",
+        f"Figures: {', '.join(figures) if figures else '-'}",
+        f"Watch the SNN drive: sdqn-rollout experiment={cfg.experiment} source={run_dir} "
+        "policy=snn",
+    ]
+    if seconds is not None:
+        lines.append(f"Total time: {_minutes(seconds)}")
+    return "\n".join(lines) + "\n"
+
+
+def _print_now(line: str) -> None:
+    print(line, flush=True)
+
+
+def run_pipeline(cfg: DictConfig, run_dir: Path, log=_print_now) -> str:
+    """train -> collect -> distill -> convert -> evaluate -> export; returns :func:`headline`.
+
+    ``log`` gets one progress line when each stage starts and one with its result and time.
+    Writes every stage's numbers to ``pipeline_summary.md`` and the headline (with the total
+    time) to ``pipeline_headline.md``.
+    """
     from sdqn_torchrl.apps.train import run_training
     from sdqn_torchrl.training import stages
 
+    started = time.perf_counter()
+    plan = []
     if not (run_dir / "policy.pt").exists():
-        run_training(cfg, run_dir)
-    stages.stage_collect(cfg, run_dir)
+        plan.append(("train", lambda: run_training(cfg, run_dir)))
+    plan.append(("collect", lambda: stages.stage_collect(cfg, run_dir)))
     if cfg.distill.enabled:
-        stages.stage_distill(cfg, run_dir)
-    stages.stage_convert(cfg, run_dir)
-    stages.stage_evaluate(cfg, run_dir, which=("ann", "snn"))
+        plan.append(("distill", lambda: stages.stage_distill(cfg, run_dir)))
+    plan.append(("convert", lambda: stages.stage_convert(cfg, run_dir)))
+    plan.append(("evaluate", lambda: stages.stage_evaluate(cfg, run_dir, which=("ann", "snn"))))
     if cfg.export.enabled:
-        stages.stage_export(cfg, run_dir)
+        plan.append(("export", lambda: stages.stage_export(cfg, run_dir)))
+    for i, (name, fn) in enumerate(plan, 1):
+        tag = f"[{i}/{len(plan)}] {name}"
+        log(f"{tag} ...")
+        t0 = time.perf_counter()
+        result = fn()
+        note = _stage_notes(name, result or {}, run_dir)
+        log(f"{tag}: {note} ({_minutes(time.perf_counter() - t0)})")
     table = stages.summary_table(run_dir)
     (run_dir / "pipeline_summary.md").write_text(table)
-    return table
+    summary = headline(cfg, run_dir, time.perf_counter() - started)
+    (run_dir / "pipeline_headline.md").write_text(summary)
+    return summary
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 def pipeline_main(cfg: DictConfig) -> None:
     run_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
-    table = run_pipeline(cfg, run_dir)
-    print(f"\nrun directory: {run_dir}\n")
-    print(table)
+    summary = run_pipeline(cfg, run_dir)
+    print(f"\nrun directory: {run_dir} (every stage's numbers: pipeline_summary.md)\n")
+    print(summary)

@@ -211,7 +211,10 @@ def render_annotated_frame(
     small = _font(max(8, int(px * 0.45)))
     target_font = _font(max(8, int(px * 0.35)))
     line_h = 16
-    panel_w = 280
+    font, bold = _font(13), _font(15)
+    # wide enough for the title and the counter line (measured in the panel's bold font)
+    longest = max(bold.getlength(title), bold.getlength("step 00000    pods returned 000/000"))
+    panel_w = max(280, int(longest) + 24)
     listed = len(agents)
     header_lines = 13
     panel_h = (header_lines + listed) * line_h + 16
@@ -252,7 +255,7 @@ def render_annotated_frame(
         box = [c * px + margin, r * px + margin, (c + 1) * px - margin, (r + 1) * px - margin]
         if load:
             draw.rectangle(box, fill=colours[i], outline=(0, 0, 0))
-            pod = max(2, px // 6)
+            pod = max(3, px // 4)
             draw.rectangle([box[0] + pod, box[1] + pod, box[2] - pod, box[3] - pod], fill=_POD)
         else:
             draw.ellipse(box, fill=colours[i], outline=(0, 0, 0))
@@ -271,7 +274,6 @@ def render_annotated_frame(
             draw.line([(c + 1) * px - 1, r * px, c * px, (r + 1) * px - 1], fill=_OVERRIDE, width=w)
 
     # the panel: counters, legend, AGV list
-    font, bold = _font(13), _font(15)
     x0, y = width * px + 12, 8
     sw = 12  # swatch side
 

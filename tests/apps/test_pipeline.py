@@ -45,12 +45,14 @@ def _cfg(overrides):
 def pipeline_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("pipeline")
     cfg = _cfg(TINY)
-    table = run_pipeline(cfg, run_dir)
-    return cfg, run_dir, table
+    lines = []
+    summary = run_pipeline(cfg, run_dir, log=lines.append)
+    table = (run_dir / "pipeline_summary.md").read_text()
+    return cfg, run_dir, table, summary, lines
 
 
 def test_every_stage_writes_its_artefacts(pipeline_run):
-    _, run_dir, table = pipeline_run
+    _, run_dir, table, _, _ = pipeline_run
     for name in (
         "policy.pt",
         "trajectories/dataset.json",
@@ -71,8 +73,22 @@ def test_every_stage_writes_its_artefacts(pipeline_run):
     assert "ESTIMATED uJ / decision" in table
 
 
+def test_progress_line_per_stage_and_a_headline_for_the_newcomer(pipeline_run):
+    _, run_dir, _, summary, lines = pipeline_run
+    stages_run = ["train", "collect", "distill", "convert", "evaluate", "export"]
+    assert [line.split()[1].rstrip(":") for line in lines[::2]] == stages_run
+    assert all(line.endswith("...") for line in lines[::2])
+    assert all(line.rstrip().endswith(" s)") for line in lines[1::2])  # each with its time
+    assert "Speck PASS" in lines[-1] and "CR " in lines[7]
+    assert "| ANN |" in summary and "| SNN + safety filter (stay) |" in summary
+    assert "Conversion rate" in summary and "Speck: PASS" in summary
+    assert f"Artefacts: {run_dir}" in summary and "learning_curve.png" in summary
+    assert "Total time:" in summary
+    assert (run_dir / "pipeline_headline.md").read_text() == summary
+
+
 def test_conversion_table_has_the_paper_layout(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     md = (run_dir / "conversion.md").read_text()
     for row in (
         "| raw | multi |",
@@ -86,14 +102,14 @@ def test_conversion_table_has_the_paper_layout(pipeline_run):
 
 
 def test_snn_is_evaluated_with_the_safety_filter(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     ev = json.loads((run_dir / "evaluation.json").read_text())
     assert ev["snn"]["safety_filter"] is True and ev["snn"]["collisions"] == 0
     assert "ann" in ev
 
 
 def test_export_stage_results(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     ex = json.loads((run_dir / "export" / "export.json").read_text())
     assert ex["speck_verdict"] == "PASS"
     assert ex["nir_exact"] is True
@@ -107,7 +123,7 @@ def test_stage_without_its_input_fails_clearly(tmp_path):
 
 
 def test_wrong_policy_file_for_the_config(pipeline_run, tmp_path):
-    cfg, run_dir, _ = pipeline_run
+    cfg, run_dir, *_ = pipeline_run
     other = _cfg([*TINY, "env.num_actions=5"])
     from sdqn_torchrl.training import CheckpointMismatchError
 
@@ -116,7 +132,7 @@ def test_wrong_policy_file_for_the_config(pipeline_run, tmp_path):
 
 
 def test_distillation_can_continue_from_the_student(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     cfg = _cfg([*TINY, "distill.init_from=student"])
     report = stages.stage_distill(cfg, run_dir)
     assert 0.0 <= report["final_agreement"] <= 1.0
@@ -125,7 +141,7 @@ def test_distillation_can_continue_from_the_student(pipeline_run):
 
 
 def test_snn_aware_finetuning_stage_alone(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     over = [*TINY, "distill.init_from=student", "distill.epochs=0", "distill.snn_epochs=1"]
     report = stages.stage_distill(_cfg(over), run_dir)
     tuned = report["snn_finetune"]
@@ -139,7 +155,7 @@ def test_snn_aware_finetuning_stage_alone(pipeline_run):
 
 
 def test_a_dataset_collected_differently_is_not_reused(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     for override, named in (
         ("collect.num_states=300", "num_states: dataset 200 vs config 300"),
         ("collect.seed=1", "collect.seed=777"),
