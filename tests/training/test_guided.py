@@ -196,3 +196,16 @@ def test_shield_evaluation_reports_override_rates(tmp_path, tiny):
     assert "pibt:25" in (tmp_path / "shields.md").read_text()
     with pytest.raises(ValueError, match="eval.shields"):
         stage_evaluate_shields(cfg, tmp_path, which=("ann",), shields=("astar",))
+
+
+def test_init_from_warm_starts_the_network(tmp_path, tiny):
+    from sdqn_torchrl.training import train_dqn
+
+    cfg = tiny(total_frames=0)
+    train_dqn(cfg, tmp_path / "a")
+    cfg.algo.init_from = str(tmp_path / "a" / "policy.pt")
+    cfg.seed = 1  # another init: only the warm start can make the weights equal
+    train_dqn(cfg, tmp_path / "b")
+    a = torch.load(tmp_path / "a" / "policy.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "b" / "policy.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
