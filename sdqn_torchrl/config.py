@@ -24,6 +24,7 @@ __all__ = [
     "DistillConfig",
     "ConvertConfig",
     "ExportConfig",
+    "RolloutConfig",
     "TrainConfig",
     "ReportConfig",
     "register_configs",
@@ -154,16 +155,27 @@ class AlgoConfig:
 
 @dataclass
 class EvalConfig:
-    """Greedy evaluation on fresh jobs, every ``every_frames`` frames."""
+    """Greedy evaluation on fresh jobs: validation jobs decide, test jobs report.
+
+    Job streams (``sdqn_torchrl/streams.py``): the validation jobs (``jobs`` of them, base seed
+    ``validation_seed``) are the periodic evaluation of ``eval.csv`` every ``every_frames``
+    frames and every decision taken on job metrics (keep-best ``policy_best.pt``, stopping
+    behaviour cloning); the test jobs (``test_jobs``, base seed ``test_seed``) are used only for
+    reported numbers (``sdqn-eval``, the pipeline's evaluate stage). ``seed`` is the removed
+    single seed of both: setting it fails with a message naming the two keys.
+    """
 
     every_frames: int = 20_000
-    jobs: int = 5  # fresh jobs (parallel warehouses)
+    jobs: int = 5  # validation jobs (parallel warehouses)
+    test_jobs: int = 10  # test jobs of the reported numbers
     # A job stops at whichever cap comes first: max_steps env steps, or max_agent_actions
     # actions summed over the AGVs that have a task (the paper's action length; its unfinished
     # 8-AGV run stops at ~18,000 of them, whatever the fleet size). null: no agent-action cap.
     max_steps: int = 8_000
     max_agent_actions: int | None = 18_000
-    seed: int = 12_345
+    validation_seed: int = 12_345
+    test_seed: int = 54_321
+    seed: int | None = None  # removed (selected and reported on the same jobs): an error if set
     safety_filter: bool = False
     # what replaces a colliding move: "stay" (the paper), "best_safe" (best safe action) or
     # "pibt" (the CS-PIBT shield: PIBT with the network's action values as preferences)
@@ -175,6 +187,7 @@ class EvalConfig:
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
+    output_suffix: str = ""  # sdqn-eval / evaluate stage writes evaluation<suffix>.json
 
 
 @dataclass
@@ -191,9 +204,13 @@ class CollectConfig:
     """Trajectory dataset of the trained policy (the SNN stage's states)."""
 
     num_states: int = 60_000
-    seed: int = 777  # neither the training nor the evaluation seed
+    seed: int = 777  # base seed of the "collect" job stream (sdqn_torchrl/streams.py)
     epsilon: float = 0.05
+    # the held-out split is by episode (whole trajectories on one side), drawn at collection
+    # time with split_seed and recorded in dataset.json; later stages refuse another fraction/seed
     heldout_fraction: float = 0.2
+    split_seed: int = 0
+    dedup: bool = False  # drop held-out states that also occur in the training split
     # collect behind the evaluation shield (eval.safety_fallback): a fleet policy visits the
     # states of its deployment instead of early-job jams
     shield: bool = False
@@ -228,8 +245,10 @@ class ConvertConfig:
     sweep_scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0, 7.0])
     sweep_timesteps: list[int] = field(default_factory=lambda: [1, 2, 4, 8, 16, 32, 64, 128])
     sweep_spike_modes: list[str] = field(default_factory=lambda: ["multi", "single"])
-    sweep_states: int = 4_000  # held-out states used by the k / spike-mode sweeps
+    sweep_states: int = 4_000  # held-out states of the k / spike-mode sweeps and snn.json (0: all)
     sweep_timesteps_states: int = 1_000  # held-out states of the (costly) T sweep
+    # files conversion<suffix>.md/.csv, snn<suffix>.json, cr_vs_timesteps<suffix>.png
+    output_suffix: str = ""
 
 
 @dataclass
@@ -241,6 +260,25 @@ class ExportConfig:
     speck_device: str = "speck2fmodule"
     deploy: bool = False  # needs SynSense's samna SDK and a device
     energy_states: int = 512
+
+
+@dataclass
+class RolloutConfig:
+    """``sdqn-rollout``: an animation of one job driven by a policy (``policy``, ``planner``)."""
+
+    steps: int = 300  # env steps animated (0: until the job ends, at most eval.max_steps)
+    every: int = 1  # draw every n-th step
+    job_seed: int | None = None  # the job (env seed); default: eval.seed
+    safety_filter: bool | None = (
+        None  # None: as sdqn-eval (ann/planner: eval.safety_filter; student/snn: on)
+    )
+    out: str | None = (
+        None  # path stem of .gif/.mp4/.png; default: <source or Hydra dir>/rollout_<policy>
+    )
+    fps: int = 10
+    cell_pixels: int = 0  # 0: the smallest cell size giving a grid of at least 512 px
+    mp4: bool = True  # also an MP4 when imageio's ffmpeg plugin (imageio-ffmpeg) is installed
+    png_step: int = -1  # index of the drawn frame also saved as PNG (-1: the last one)
 
 
 @dataclass
@@ -260,11 +298,17 @@ class TrainConfig:
     distill: DistillConfig = field(default_factory=DistillConfig)
     convert: ConvertConfig = field(default_factory=ConvertConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
     source: str | None = None  # run directory holding an earlier stage's artefacts
-    policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"
+    policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"; sdqn-rollout also "planner"
+    planner: str = "shortest_path"  # sdqn-rollout policy=planner: shortest_path|pibt|token_passing
     experiment: str = "custom"
     seed: int = 0
     device: str = "cpu"
+    # compute dtype of the ANN's forward passes in training (collection, updates, evaluation):
+    # "auto" (bf16 on CUDA or a CPU with AMX / AVX-512-BF16, else fp32), "fp32" or "bf16"
+    # (training/precision.py). Weights, optimizer state, targets and losses stay fp32.
+    precision: str = "auto"
     threads: int = 0  # torch threads (0: leave torch's default)
     checkpoint_every_frames: int = 50_000
     save_buffer: bool = False
