@@ -13,6 +13,6 @@ sdqn-convert "${COMMON[@]}" collect.num_states=40000 collect.shield=true \
   convert.sweep_timesteps=[1,2,4,8,16,32] convert.sweep_timesteps_states=500
 for POLICY in snn ann pibt; do
   sdqn-eval "${COMMON[@]}" collect.num_states=40000 collect.shield=true policy=$POLICY \
-    eval.seed=$TEST_SEED eval.jobs=5 eval.shields=[pibt,stay,best_safe]
+    eval.test_seed=$TEST_SEED eval.test_jobs=5 eval.shields=[pibt,stay,best_safe]
 done
 sdqn-export "${COMMON[@]}" collect.num_states=40000 collect.shield=true export.nir=false

@@ -699,14 +699,17 @@ def stage_evaluate_shields(
     which: tuple[str, ...] = ("ann", "snn"),
     shields: tuple[str, ...] = ("stay", "best_safe", "pibt"),
 ) -> dict:
-    """Every policy of ``which`` behind every shield of ``shields`` on the evaluation jobs.
+    """Every policy of ``which`` behind every shield of ``shields`` on the **test** jobs
+    (``eval.test_jobs``, ``eval.test_seed``; reported numbers only).
 
     Writes ``shields.json`` (merged with an existing one) and ``shields.md``. Next to the job
     metrics each row has ``override_rate``: the shield's overrides per busy agent-step (summed
     over jobs): a shield that overrides most actions is a planner, not a learned policy.
     """
+    from sdqn_torchrl.streams import eval_stream
     from sdqn_torchrl.training.guided import add_shield
 
+    seed, jobs = eval_stream(cfg, "test")
     path = run_dir / "shields.json"
     data = json.loads(path.read_text()) if path.exists() else {}
     results = data.setdefault("results", {})
@@ -728,15 +731,15 @@ def stage_evaluate_shields(
             raise ValueError(f"policy must be 'ann', 'student', 'snn' or 'pibt', got {name!r}")
         for shield in shields if name != "pibt" else ("none",):
             fallback, age = _shield_spec(cfg, shield)
-            seed_everything(cfg.eval.seed)
-            env = make_eval_env(cfg, safety_filter=False)
+            seed_everything(seed)
+            env = make_eval_env(cfg, safety_filter=False, stream="test")
             if fallback != "none":
                 kwargs = {"pibt_age_fallback": age} if fallback == "pibt" else {}
                 env = add_shield(env, fallback, **kwargs)
             metrics = evaluate_policy(
                 env,
                 policy,
-                seed=cfg.eval.seed,
+                seed=seed,
                 progress=cfg.progress,
                 max_agent_actions=cfg.eval.max_agent_actions,
                 detect_cycles=name != "pibt",  # the planner keeps priorities: not a function
@@ -746,7 +749,11 @@ def stage_evaluate_shields(
             summary["override_rate"] = (
                 sum(metrics.safety_overrides) / busy_steps if busy_steps else float("nan")
             )
-            summary.update(fallback=fallback, pibt_age_fallback=age, seed=cfg.eval.seed)
+            summary.update(
+                fallback=fallback,
+                pibt_age_fallback=age,
+                job_stream={"stream": "test", "test_seed": int(cfg.eval.test_seed), "jobs": jobs},
+            )
             results.setdefault(name, {})[shield] = {**summary, "jobs_detail": metrics.to_dict()}
     path.write_text(json.dumps(data, indent=2, default=float))
     (run_dir / "shields.md").write_text(shields_table(data))
