@@ -16,6 +16,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from sdqn_torchrl._io import atomic_write_json
 from sdqn_torchrl.training.env_factory import make_env
 
 __all__ = [
@@ -45,7 +46,9 @@ def collect_trajectories(
     ``collect`` job stream (:func:`~sdqn_torchrl.streams.stream_seed` of ``seed``): none of
     its jobs is a training, validation or test job. A small ``epsilon`` of random actions widens
     the visited set around the greedy path (the SNN must also act right where the ANN's own rare
-    mistakes lead). Idle agents (no task) are dropped.
+    mistakes lead). Idle agents (no task) are dropped. With ``cfg.collect.shield`` the env runs
+    behind the evaluation shield (a fleet policy then visits the states of its deployment; the
+    recorded action stays the network's own).
 
     Every state carries the ``episode`` (one job of one warehouse, until its episode ends) it
     came from, and the dataset is split **by episode** (:func:`split_by_episode`): whole
@@ -80,7 +83,10 @@ def collect_trajectories(
     split_seed = int(getattr(collect, "split_seed", 0) if split_seed is None else split_seed)
     dedup = bool(getattr(collect, "dedup", False) if dedup is None else dedup)
     n_envs = int(cfg.env.num_envs)
-    env = make_env(cfg, n_envs, seed=stream_seed("collect", seed), device=cfg.device)
+    shield = bool(getattr(collect, "shield", False))
+    env = make_env(
+        cfg, n_envs, seed=stream_seed("collect", seed), device=cfg.device, safety_filter=shield
+    )
     gen = torch.Generator(device=cfg.device).manual_seed(seed)
     chunks, total = [], 0
     td = env.reset()
@@ -129,11 +135,14 @@ def collect_trajectories(
     )
     if out_dir is not None:
         out_dir = Path(out_dir)
+        # dataset.json is the completion marker: gone while the states are (re)written, written
+        # atomically after them, so a killed collection is never taken for a finished one
+        (out_dir / "dataset.json").unlink(missing_ok=True)
         data.memmap_(out_dir / "states")
         settings = dataset_settings(cfg, num_states=len(data), seed=seed, epsilon=epsilon)
         settings["job_stream"] = {"stream": "collect", "env_seed": stream_seed("collect", seed)}
         settings["split"] = info
-        (out_dir / "dataset.json").write_text(json.dumps(settings, indent=2))
+        atomic_write_json(out_dir / "dataset.json", settings)
     return data
 
 
@@ -227,6 +236,7 @@ def dataset_settings(
         "num_agvs": int(cfg.env.num_agvs),
         "channels": list(cfg.encoder.channels),
         "pod_map": bool(cfg.encoder.pod_map),
+        "shield": cfg.eval.safety_fallback if getattr(cfg.collect, "shield", False) else "none",
     }
 
 
@@ -248,7 +258,13 @@ def load_trajectories(path: str | Path, expect: dict[str, Any] | None = None) ->
         )
     if expect is not None:
         meta_file = folder.parent / "dataset.json"
-        recorded = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+        if not meta_file.is_file():
+            raise ValueError(
+                f"the trajectory dataset at {str(folder.parent)!r} has no dataset.json: its "
+                "collection did not finish (dataset.json is written last). Delete the folder "
+                "to collect it again."
+            )
+        recorded = json.loads(meta_file.read_text())
         wrong = {
             key: (recorded.get(key), want)
             for key, want in expect.items()

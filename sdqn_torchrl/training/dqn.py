@@ -25,7 +25,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.collectors import Collector
@@ -53,6 +52,8 @@ from sdqn_torchrl.training.guided import (
     make_bc_state,
     margin_loss,
 )
+from sdqn_torchrl.training.inference import InferencePolicy
+from sdqn_torchrl.training.precision import resolve_precision
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = [
@@ -260,8 +261,16 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     layout = env.base_env.layout
     num_actions = cfg.env.num_actions
     net = build_qnet(cfg, observation_channels(cfg), num_actions, layout.shape).to(device)
+    if getattr(algo, "init_from", None):  # warm start, e.g. from another fleet size's network
+        from sdqn_torchrl.training.checkpointing import load_policy_weights
+
+        load_policy_weights(algo.init_from, net)
     if device.type == "cpu":
         net.channels_last_()
+    # bf16 autocast of every forward pass of this net (collection, updates, evaluation); its
+    # outputs, the targets, priorities, losses and the optimizer state stay fp32
+    precision = resolve_precision(getattr(cfg, "precision", "auto"), device)
+    net.set_precision(precision)
     actor = make_qvalue_actor(net, num_actions)
     flat_actor = make_qvalue_actor(net, num_actions, multi_agent=False)
     eps_start = float(algo.eps_start)
@@ -275,7 +284,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     modules: list[nn.Module] = [actor, egreedy]
     if algo.guided:
         modules.append(ExpertLabeller(layout, teacher=algo.teacher, seed=cfg.seed, device=device))
-    policy = TensorDictSequential(*modules)
+    # collection runs without autograd bookkeeping at all (the collector only disables grad)
+    policy = InferencePolicy(*modules)
 
     loss_module, target_updater, optimizer = build_dqn_objective(algo, flat_actor)
     buffer = build_replay_buffer(algo, device)
@@ -299,7 +309,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         run_state=run_state,
         architecture=architecture,
         rng=GlobalRNGState(),
-        config=_config_dict(cfg),
+        config={**_config_dict(cfg), "resolved_precision": precision},
     )
     if cfg.save_buffer:
         checkpoint.register("replay_buffer", buffer)
@@ -455,6 +465,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             "next_eval": run_state["next_eval"],
             "wall_clock": round(run_state["wall_clock"], 1),
             "interrupted": stop.requested,
+            "precision": precision,
             "run_dir": str(run_dir),
         }
     )

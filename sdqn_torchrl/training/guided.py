@@ -332,8 +332,8 @@ class SetMarginLoss(LossModule):
         ...     {"action_value": torch.tensor([[1.0, 0.0, 0.5]]), "expert_moves": torch.tensor([[False, True, True]])},
         ...     [1],
         ... )
-        >>> SetMarginLoss(None, margin=0.8)(batch)["loss_margin"]  # max(1, 0.8, 1.3) - 0.5
-        tensor(0.8000)
+        >>> SetMarginLoss(None, margin=0.8)(batch)["loss_margin"]  # max(1.8, 0, 0.5) - 0.5
+        tensor(1.3000)
     """
 
     @dataclass
@@ -431,10 +431,10 @@ def add_shield(env, fallback: str, **kwargs):
     return env
 
 
-def shield_kwargs(cfg: Any) -> dict:
+def shield_kwargs(cfg: Any, fallback: str) -> dict:
     """Extra :class:`SafetyFilter` arguments of ``cfg.eval`` (the PIBT age fallback, if any)."""
     age = getattr(cfg.eval, "pibt_age_fallback", None)
-    return {} if age is None else {"pibt_age_fallback": age}
+    return {} if age is None or fallback != "pibt" else {"pibt_age_fallback": age}
 
 
 def _preference_from_action(td: TensorDictBase, num_actions: int) -> None:
@@ -527,7 +527,7 @@ def dagger_pretrain(
         env = add_shield(
             make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed + 7), device=device),
             shield,
-            **shield_kwargs(cfg),
+            **shield_kwargs(cfg, shield),
         )
     if bc_state is None:
         bc_state = make_bc_state(algo, net, device)
@@ -565,7 +565,8 @@ def dagger_pretrain(
                 dagger_stay_rate=score["stay_rate"],
             )
         run_state["teacher_stay_rate"] = float((fresh.get("expert_action") == STAY).float().mean())
-        demo.extend(fresh)
+        # imitation needs no next state: half the memory per sample
+        demo.extend(fresh.select("observation", "expert_action", "expert_moves"))
         run_state["frames"] += batch.numel()
         updates = min(algo.bc_updates - run_state["bc_updates"], algo.bc_updates_per_round)
         acc = 0.0

@@ -16,7 +16,6 @@ alone. Artefacts::
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 from pathlib import Path
@@ -26,6 +25,13 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from sdqn_torchrl._io import (
+    atomic_savefig,
+    atomic_torch_save,
+    atomic_write_csv,
+    atomic_write_json,
+    atomic_write_text,
+)
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.modules.snn import SpikingQNet, conversion_stats, to_spiking_policy
@@ -48,6 +54,7 @@ __all__ = [
     "stage_distill",
     "stage_convert",
     "stage_evaluate",
+    "stage_evaluate_shields",
     "stage_export",
     "build_snn",
     "summary_table",
@@ -259,7 +266,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         "summary": describe_lineage({"stages": stages, "init_from": parent}),
     }
     report["lineage"] = lineage
-    torch.save(
+    atomic_torch_save(
         {
             "state_dict": student.state_dict(),
             "architecture": student.architecture(),
@@ -267,7 +274,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         },
         student_path,
     )
-    (run_dir / "distill.json").write_text(json.dumps(report, indent=2, default=float))
+    atomic_write_json(run_dir / "distill.json", report, default=float)
     return report
 
 
@@ -383,17 +390,14 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
         "states": len(states),
         "states_from": "held-out episodes of the by-episode split (dataset.json)",
     }
-    (run_dir / f"snn{suffix}.json").write_text(json.dumps(settings, indent=2))
     if rows:
-        with (run_dir / f"conversion{suffix}.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-        (run_dir / f"conversion{suffix}.md").write_text(
-            _conversion_markdown(rows, cfg, len(states))
+        atomic_write_csv(run_dir / f"conversion{suffix}.csv", rows, fieldnames=list(rows[0]))
+        atomic_write_text(
+            run_dir / f"conversion{suffix}.md", _conversion_markdown(rows, cfg, len(states))
         )
         if any(r["sweep"] == "timesteps" for r in rows):
             _plot_cr(rows, run_dir / f"cr_vs_timesteps{suffix}.png")
+    atomic_write_json(run_dir / f"snn{suffix}.json", settings)  # last: marks the stage complete
     return settings
 
 
@@ -467,7 +471,7 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
             **metrics.summary(),
             "jobs_detail": metrics.to_dict(),
         }
-    path.write_text(json.dumps(results, indent=2, default=float))
+    atomic_write_json(path, results, default=float)
     return results
 
 
@@ -475,6 +479,8 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     """Speck compatibility, 8-bit discretisation CR, NIR round trip and energy estimates."""
     from sdqn_torchrl import export
 
+    if cfg.export.deploy:  # fail before the report work, not after it
+        export.require_real_samna()
     out = run_dir / "export"
     out.mkdir(exist_ok=True)
     teacher = load_qnet(cfg, run_dir / "policy.pt")
@@ -484,7 +490,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     states = heldout["observation"][: n_states if n_states > 0 else len(heldout)].float()
     input_shape = tuple(states.shape[1:])
     report = export.speck_report(snn, input_shape=input_shape)
-    (out / "speck_report.md").write_text(report.to_markdown())
+    atomic_write_text(out / "speck_report.md", report.to_markdown())
     result: dict[str, Any] = {"speck_verdict": report.verdict, "speck_mapping": report.mapping}
     chip_net = export.discretize_for_speck(snn, input_shape=input_shape)
     with torch.no_grad():
@@ -501,7 +507,9 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     energy = export.energy_report(
         teacher, snn, states[: cfg.export.energy_states], label=f"{cfg.env.num_agvs} AGV"
     )
-    (out / "energy.md").write_text(energy.to_markdown())  # includes the paper's Table III apart
+    atomic_write_text(
+        out / "energy.md", energy.to_markdown()
+    )  # includes the paper's Table III apart
     result["energy"] = energy.to_dict() if hasattr(energy, "to_dict") else str(energy)
     status = export.samna_status()
     result["samna"] = status.message()
@@ -513,7 +521,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
             out_dir=out / "speck",
             deploy=True,
         )
-    (out / "export.json").write_text(json.dumps(result, indent=2, default=str))
+    atomic_write_json(out / "export.json", result, default=str)
     return result
 
 
@@ -595,7 +603,7 @@ def _plot_cr(rows: list[dict], path: Path) -> None:
     ax.set_ylim(0, 1.02)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -666,4 +674,105 @@ def summary_table(run_dir: Path) -> str:
         add("export", "CR discretized (8-bit)", e["cr_discretized"])
         if "nir_exact" in e:
             add("export", "NIR round trip exact", e["nir_exact"])
+    return "\n".join(lines) + "\n"
+
+
+def _shield_spec(cfg: Any, name: str) -> tuple[str, int | None]:
+    """``"stay" | "best_safe" | "pibt" | "pibt:K" | "pibt:none"`` -> (fallback, age fallback)."""
+    if name in ("stay", "best_safe", "none"):
+        return name, None
+    if name == "pibt":
+        return "pibt", cfg.eval.pibt_age_fallback
+    if name.startswith("pibt:"):
+        k = name.split(":", 1)[1]
+        if k == "none" or k.isdigit():
+            return "pibt", None if k == "none" else int(k)
+    raise ValueError(
+        f"eval.shields entries must be 'stay', 'best_safe', 'pibt', 'pibt:<K>' or 'pibt:none', "
+        f"got {name!r}"
+    )
+
+
+def stage_evaluate_shields(
+    cfg: Any,
+    run_dir: Path,
+    which: tuple[str, ...] = ("ann", "snn"),
+    shields: tuple[str, ...] = ("stay", "best_safe", "pibt"),
+) -> dict:
+    """Every policy of ``which`` behind every shield of ``shields`` on the **test** jobs
+    (``eval.test_jobs``, ``eval.test_seed``; reported numbers only).
+
+    Writes ``shields.json`` (merged with an existing one) and ``shields.md``. Next to the job
+    metrics each row has ``override_rate``: the shield's overrides per busy agent-step (summed
+    over jobs): a shield that overrides most actions is a planner, not a learned policy.
+    """
+    from sdqn_torchrl.streams import eval_stream
+    from sdqn_torchrl.training.guided import add_shield
+
+    seed, jobs = eval_stream(cfg, "test")
+    path = run_dir / "shields.json"
+    data = json.loads(path.read_text()) if path.exists() else {}
+    results = data.setdefault("results", {})
+    actor = None
+    if set(which) - {"pibt"}:
+        actor = make_qvalue_actor(load_qnet(cfg, run_dir / "policy.pt"), cfg.env.num_actions)
+    for name in which:
+        if name == "ann":
+            policy = actor
+        elif name == "student":
+            policy = make_qvalue_actor(load_qnet(cfg, run_dir / "student.pt"), cfg.env.num_actions)
+        elif name == "snn":
+            policy = to_spiking_policy(actor, snn=load_snn(cfg, run_dir))
+        elif name == "pibt":  # the planner itself on the same jobs: the baseline row
+            from sdqn_torchrl.modules.pibt import PIBTPolicy
+
+            policy = PIBTPolicy(cfg.env.layout, seed=cfg.seed)
+        else:
+            raise ValueError(f"policy must be 'ann', 'student', 'snn' or 'pibt', got {name!r}")
+        for shield in shields if name != "pibt" else ("none",):
+            fallback, age = _shield_spec(cfg, shield)
+            seed_everything(seed)
+            env = make_eval_env(cfg, safety_filter=False, stream="test")
+            if fallback != "none":
+                kwargs = {"pibt_age_fallback": age} if fallback == "pibt" else {}
+                env = add_shield(env, fallback, **kwargs)
+            metrics = evaluate_policy(
+                env,
+                policy,
+                seed=seed,
+                progress=cfg.progress,
+                max_agent_actions=cfg.eval.max_agent_actions,
+                detect_cycles=name != "pibt",  # the planner keeps priorities: not a function
+            )
+            summary = metrics.summary()
+            busy_steps = sum(metrics.agent_actions)
+            summary["override_rate"] = (
+                sum(metrics.safety_overrides) / busy_steps if busy_steps else float("nan")
+            )
+            summary.update(
+                fallback=fallback,
+                pibt_age_fallback=age,
+                job_stream={"stream": "test", "test_seed": int(cfg.eval.test_seed), "jobs": jobs},
+            )
+            results.setdefault(name, {})[shield] = {**summary, "jobs_detail": metrics.to_dict()}
+    atomic_write_json(path, data, default=float)
+    atomic_write_text(run_dir / "shields.md", shields_table(data))
+    return data
+
+
+def shields_table(data: dict) -> str:
+    """Markdown table of a ``shields.json``."""
+    lines = [
+        "| policy | shield | jobs | completion | finished | action length | makespan | "
+        "override rate (per busy agent-step) | collisions / job |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for policy, by_shield in data.get("results", {}).items():
+        for shield, m in by_shield.items():
+            lines.append(
+                f"| {policy} | {shield} | {m['jobs']} | {100 * m['completion_degree']:.2f}% | "
+                f"{round(m['finished_fraction'] * m['jobs'])}/{m['jobs']} | "
+                f"{m['action_length']:.1f} | {m['makespan']:.1f} | "
+                f"{100 * m['override_rate']:.2f}% | {m['collisions']:.1f} |"
+            )
     return "\n".join(lines) + "\n"
