@@ -268,7 +268,7 @@ class RolloutConfig:
 
     steps: int = 300  # env steps animated (0: until the job ends, at most eval.max_steps)
     every: int = 1  # draw every n-th step
-    job_seed: int | None = None  # the job (env seed); default: eval.seed
+    job_seed: int | None = None  # the job (env seed); default: the first test job
     safety_filter: bool | None = (
         None  # None: as sdqn-eval (ann/planner: eval.safety_filter; student/snn: on)
     )

@@ -99,7 +99,15 @@ def run_rollout(cfg: DictConfig, default_dir: Path) -> dict:
     torch.manual_seed(cfg.seed)
     layout = WarehouseLayout.load(cfg.env.layout)
     policy, title, safety = build_policy(cfg, layout)
-    job_seed = cfg.eval.seed if cfg.rollout.job_seed is None else cfg.rollout.job_seed
+    from sdqn_torchrl.streams import check_eval_config, stream_seed
+
+    check_eval_config(cfg)
+    # default: the first test job (warehouse 0 of the test stream's env)
+    job_seed = (
+        stream_seed("test", cfg.eval.test_seed)
+        if cfg.rollout.job_seed is None
+        else cfg.rollout.job_seed
+    )
     env = make_env(
         cfg,
         1,
