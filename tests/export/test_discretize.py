@@ -13,7 +13,6 @@ from sdqn_torchrl.export import (
     STATE_BITS,
     WEIGHT_BITS,
     chip_layers,
-    conversion_rate,
     discretize_for_speck,
     prepare_chip_network,
     spiking_q_values,
@@ -91,7 +90,9 @@ def test_discretised_network_keeps_the_float_networks_function(snn, chip_net):
     # Q-values on chip are output spike counts; the caller compares them with the ANN's.
     q_chip = spiking_q_values(chip_net, states)
     assert q_chip.shape == (64, 5) and torch.equal(q_chip, q_chip.round()) and (q_chip >= 0).all()
-    agreement = conversion_rate(spiking_q_values(float_chip, states), q_chip)
-    # a random (not distilled) network has small margins; the distilled policy's CR is checked by
-    # the pipeline. Here: most decisions survive quantisation.
-    assert agreement >= 0.75, agreement
+    q_float = spiking_q_values(float_chip, states)
+    # a random (not distilled) network's output layer is mostly silent, so a CR (ties are
+    # misses) says nothing here; the distilled policy's CR is checked by the pipeline. Here: the
+    # chip's output spike counts are the float network's on most states.
+    same = (q_chip == q_float).all(-1).float().mean()
+    assert same >= 0.75, same
