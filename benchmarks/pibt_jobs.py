@@ -84,10 +84,16 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=10)
     parser.add_argument("--seed", type=int, default=2026, help="fresh job seed (not validation)")
-    parser.add_argument("--paper-agvs", type=int, nargs="+", default=[1, 2, 4, 8])
-    parser.add_argument("--large-agvs", type=int, nargs="+", default=[16, 32, 64])
-    parser.add_argument("--shield-k", type=int, nargs="+", default=[25])
+    parser.add_argument("--paper-agvs", type=int, nargs="*", default=[1, 2, 4, 8])
+    parser.add_argument("--large-agvs", type=int, nargs="*", default=[16, 32, 64])
+    parser.add_argument("--shield-k", type=int, nargs="*", default=[25])
     parser.add_argument("--max-steps", type=int, default=8000)
+    parser.add_argument(
+        "--grid",
+        action="store_true",
+        help="also generated maps: WarehouseLayout.grid(10, 10, stations=6) with 48 AGVs and "
+        "grid(21, 21, stations=12) (64x64) with 128 AGVs",
+    )
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("results/pibt_jobs.md"))
     args = parser.parse_args(argv)
@@ -99,6 +105,11 @@ def main(argv: list[str] | None = None) -> None:
     starts = len(WarehouseLayout.named("large").start_cells)
     rows += [("large", a, None) for a in args.large_agvs if a <= starts]
     skipped = [a for a in args.large_agvs if a > starts]
+    if args.grid:
+        rows += [
+            (WarehouseLayout.grid(10, 10, stations=6, start_cells=48), 48, None),
+            (WarehouseLayout.grid(21, 21, stations=12, start_cells=128), 128, None),
+        ]
     rows += [("paper", 8, k) for k in args.shield_k]
     header = (
         "| layout | AGVs | policy | finished | completion | action length | reference | "
@@ -110,6 +121,9 @@ def main(argv: list[str] | None = None) -> None:
         s = run_row(layout, a, args.jobs, args.seed, args.max_steps, k)
         name = "PIBTPolicy" if k is None else f"random values + pibt shield, K={k}"
         ref = REFERENCE.get(a) if layout == "paper" and k is None else None
+        if not isinstance(layout, str):
+            height, width = layout.shape
+            layout = f"{layout.name} ({height}x{width}, {layout.num_pods} pods)"
         ref_text = f"{ref:,} ({s['action_length'] / ref - 1:+.1%})" if ref else "-"
         lines.append(
             f"| {layout} | {a} | {name} | {s['finished']}/{s['jobs']} | "
