@@ -12,9 +12,9 @@ Two RMFS rules make it complete on our warehouses (NOTES section 7):
 * (a) **no stranding**: a loaded AGV never steps where its target becomes unreachable under the
   loaded movement rules (aisles plus its own target only);
 * (b) **dead-end zones**: loaded-aisle cells outside the 2-core of the loaded-aisle graph (not on
-  a cycle) form corridor zones; the corridors that end in the same picking station (and in no
-  other) form one zone with that station; corridor pieces touching several stations, and pockets
-  reachable only through stations, are zones of their own. A zone holds at most one loaded AGV (a loaded AGV may not enter a zone another
+  a cycle) form corridor zones; the corridors that end in the same picking station form one zone
+  with that station, and corridor pieces reachable only through stations (pockets) are zones of
+  their own. A zone holds at most one loaded AGV (a loaded AGV may not enter a zone another
   loaded AGV occupies or enters this step) and the loaded AGV inside a zone has top priority.
 
 Candidate order per agent: an external preference (e.g. a Q-network's action values, the
@@ -182,17 +182,10 @@ def _dead_end_zones(aisle: np.ndarray, station_cells: np.ndarray, wp: int):
             x = parent[x]
         return x
 
-    # a corridor that touches several stations (a bottom-row piece between two stations, fed by
-    # an aisle without a station) stays a zone of its own: merging through it would chain the
-    # zones of all stations into one (one loaded AGV for the whole row, and jams at its pods)
-    stations_of = [0] * len(touches_core)
-    for st in station_cells.tolist():
-        for c in {int(comp[st + s]) for s in steps if comp[st + s] >= 0}:
-            stations_of[c] += 1
     station_zone = {}
     for st in station_cells.tolist():
         corridors = {int(comp[st + s]) for s in steps if comp[st + s] >= 0}
-        corridors = sorted(c for c in corridors if touches_core[c] and stations_of[c] == 1)
+        corridors = [c for c in corridors if touches_core[c]]
         for c in corridors[1:]:
             parent[find(c)] = find(corridors[0])
         if corridors:

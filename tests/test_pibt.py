@@ -90,14 +90,3 @@ def test_kernel_never_collides_or_strands_from_random_states():
             ]
             assert bool((dist < (1 << 30)).all())
         td = nxt
-
-
-def test_a_corridor_between_two_stations_is_a_zone_of_its_own():
-    # column 6 ends in the bottom row between the stations at columns 3 and 9: that piece
-    # touches both stations and stays its own zone (merging through it would chain every
-    # station's zone into one, which jammed 128 AGVs on a 64x64 map)
-    zone = _zones(WarehouseLayout.grid(2, 4, stations=2))
-    assert zone[6, 3] == zone[4, 3] == zone[6, 0] >= 0
-    assert zone[6, 9] == zone[4, 9] == zone[6, 12] >= 0
-    assert zone[6, 6] == zone[4, 6] == zone[6, 4] == zone[6, 8] >= 0
-    assert len({int(zone[6, 3]), int(zone[6, 6]), int(zone[6, 9])}) == 3
