@@ -182,6 +182,10 @@ def _dead_end_zones(aisle: np.ndarray, station_cells: np.ndarray, wp: int):
             x = parent[x]
         return x
 
+    # A corridor piece touching two stations (a bottom-row piece fed by an aisle without a
+    # station) chains their zones: conservative (one loaded AGV per chain). Keeping such pieces
+    # as zones of their own was faster on generated maps but deadlocked head-on between two
+    # adjacent zones (commit dafc38c, reverted; see results/pibt_jobs.md).
     station_zone = {}
     for st in station_cells.tolist():
         corridors = {int(comp[st + s]) for s in steps if comp[st + s] >= 0}

@@ -90,3 +90,10 @@ def test_kernel_never_collides_or_strands_from_random_states():
             ]
             assert bool((dist < (1 << 30)).all())
         td = nxt
+
+
+def test_corridor_pieces_between_stations_chain_their_zones():
+    # column 6 ends in the bottom row between the stations at columns 3 and 9: the piece
+    # touches both, so both stations' zones and the piece are one zone (one loaded AGV)
+    zone = _zones(WarehouseLayout.grid(2, 4, stations=2))
+    assert zone[6, 3] == zone[4, 3] == zone[6, 6] == zone[4, 6] == zone[6, 9] == zone[4, 9] >= 0
