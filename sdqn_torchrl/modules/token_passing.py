@@ -7,7 +7,9 @@ as one path (the station is a waypoint, never a place where an AGV parks, so the
 station corridors never hold two AGVs that cannot pass). As in token passing (Ma et al., AAMAS
 2017), an AGV whose plan ends holds its end cell from then on until it plans again, and a plan
 may only end in a cell no other plan visits later, so the plans stay consistent whatever order
-AGVs plan in: the fleet never collides and, on well-formed maps, never deadlocks.
+AGVs plan in: the fleet never collides, and on the shipped and generated block maps it finished
+every job measured (``results/planner_job.md``; Ma et al. prove completeness for "well-formed"
+instances, where endpoints never block each other's routes).
 
 The search is a numba kernel over the env batch (no Python loop over environments or agents).
 """
