@@ -1,19 +1,31 @@
-"""Training throughput of the DQN stack: collection frames/s, update rate, and the resulting rate.
+"""Training throughput of the DQN stack, today's fp32 path and the fast path side by side.
 
-Builds the objects ``train_dqn`` builds for a preset (``make_env`` with CL, shaping and bool
-planes; ``PaperQNet`` in channels_last; ``QValueActor`` + ``EGreedyModule``; torchrl
-``Collector``; ``TensorDictPrioritizedReplayBuffer``; ``DQNLoss(double_dqn=True)`` +
-``HardUpdate`` + Adam) and times the two halves of the loop separately:
+Builds the objects ``train_dqn`` builds for each ``paper_*`` preset (Hydra's composed config:
+``make_env`` with CL, shaping and bool planes; ``PaperQNet`` in channels_last; ``QValueActor`` +
+``EGreedyModule``; torchrl ``Collector``; ``TensorDictPrioritizedReplayBuffer``;
+``DQNLoss(double_dqn=True)`` + ``HardUpdate`` + Adam) twice:
+
+* **fp32**: ``precision=fp32``, the collection policy a plain ``TensorDictSequential`` (the
+  collector's ``no_grad``): the training path before the precision switch;
+* **fast**: ``precision=auto`` resolved on this machine (bf16 autocast on a CPU with AMX /
+  AVX-512-BF16), the policy an :class:`~sdqn_torchrl.training.InferencePolicy`: what
+  ``train_dqn`` runs by default now.
+
+Both use channels_last (see the layout table: it helps both, bf16 most) and the same env code.
+It times the two halves of the loop, alternating fp32 and fast in ``--rounds`` rounds so that
+both see the same machine load:
 
 * collection: ``Collector`` batches of ``frames_per_batch`` frames (env step + transforms +
-  epsilon-greedy forward + the per-AGV sample flattening), frames/s;
-* update: PER sample -> DQNLoss forward (online + target network, Double DQN) -> backward ->
-  grad clip -> Adam -> target update -> priority update, updates/s at each batch size.
+  epsilon-greedy forward + the per-AGV sample flattening + ``buffer.extend``), frames/s;
+* update: exactly ``train_dqn``'s ``dqn_update``: PER sample -> DQNLoss forward (online and target
+  network, Double DQN) -> backward -> grad clip -> Adam -> target update -> priority update,
+  updates/s at each batch size.
 
 The training loop's rate follows: with ``u`` updates per ``F``-frame batch,
 ``frames/s = F / (F / collect_fps + u / updates_per_s)``. Wall clock and process CPU time are
-both reported (the machine may be shared: with one thread, CPU time is what a core of its own
-would take). Writes ``results/bench_training.md``.
+both reported: on a shared machine CPU time is what the run would take on a core of its own
+(with one thread). A per-stage breakdown of one update at the preset's batch size says where the
+time goes. Writes ``results/bench_training.md``.
 
 Run: ``python benchmarks/bench_training.py`` (``--quick`` for a smoke run, ``--help``).
 """
@@ -25,7 +37,9 @@ import datetime
 import os
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import torch
 from _common import load_average
@@ -34,7 +48,6 @@ from torchrl.collectors import Collector
 from torchrl.envs import ExplorationType
 from torchrl.modules import EGreedyModule
 
-from sdqn_torchrl.config import TrainConfig
 from sdqn_torchrl.training.dqn import (
     agents_to_samples,
     build_dqn_objective,
@@ -44,27 +57,62 @@ from sdqn_torchrl.training.dqn import (
     make_qvalue_actor,
 )
 from sdqn_torchrl.training.env_factory import make_env, observation_channels
+from sdqn_torchrl.training.inference import InferencePolicy
+from sdqn_torchrl.training.precision import resolve_precision
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+PATHS = ("fp32", "fast")
+
+
+def preset(agvs: int) -> Any:
+    """The composed Hydra config of ``experiment=paper_{agvs}agv``."""
+    from hydra import compose, initialize_config_dir
+
+    from sdqn_torchrl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=[f"experiment=paper_{agvs}agv"])
 
 
 def _clock() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
 
-def bench(num_agvs: int, batch_sizes: list[int], collect_batches: int, updates: int) -> dict:
-    cfg = TrainConfig()
-    cfg.env.num_agvs = num_agvs
-    cfg.env.num_actions = 4 if num_agvs == 1 else 5  # as the paper_* presets
+@dataclass
+class Setup:
+    """One path's collector, replay buffer, network and objective for one preset."""
+
+    name: str
+    precision: str
+    cfg: Any
+    net: Any
+    collector: Any
+    it: Any
+    buffer: Any
+    loss: Any
+    target: Any
+    optimizer: Any
+    collect: list = field(default_factory=lambda: [0, 0.0, 0.0])  # frames, wall, cpu
+    updates: dict = field(default_factory=dict)  # batch size -> [n, wall, cpu]
+
+
+def build(cfg: Any, path: str, channels_last: bool = True) -> Setup:
+    precision = "fp32" if path == "fp32" else resolve_precision("auto", "cpu")
     torch.manual_seed(0)
     env = make_env(cfg, cfg.env.num_envs, seed=0)
-    net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, (16, 16))
-    net.channels_last_()
+    net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, env.base_env.layout.shape)
+    if channels_last:
+        net.channels_last_()
+    net.set_precision(precision)
     actor = make_qvalue_actor(net, cfg.env.num_actions)
     egreedy = EGreedyModule(
         env.full_action_spec_unbatched, eps_init=0.1, eps_end=0.1, action_key=("agents", "action")
     )
+    policy_cls = TensorDictSequential if path == "fp32" else InferencePolicy
     collector = Collector(
         env,
-        TensorDictSequential(actor, egreedy),
+        policy_cls(actor, egreedy),
         frames_per_batch=cfg.algo.frames_per_batch,
         total_frames=-1,
         exploration_type=ExplorationType.RANDOM,
@@ -75,94 +123,185 @@ def bench(num_agvs: int, batch_sizes: list[int], collect_batches: int, updates: 
     it = iter(collector)
     for _ in range(max(20, 4096 // cfg.algo.frames_per_batch)):  # warm-up and a buffer to sample
         buffer.extend(agents_to_samples(next(it)))
-    w0, c0 = _clock()
-    frames = 0
-    for _ in range(collect_batches):
-        batch = next(it)
-        frames += batch.numel()
-        buffer.extend(agents_to_samples(batch))
-    w1, c1 = _clock()
-    collector.shutdown()
-    result = {
-        "agvs": num_agvs,
-        "collect_fps": frames / (w1 - w0),
-        "collect_fps_cpu": frames / (c1 - c0),
-        "updates": {},
-    }
-
-    loss_module, target, optimizer = build_dqn_objective(
+    loss, target, optimizer = build_dqn_objective(
         cfg.algo, make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False)
     )
-    for bs in batch_sizes:
+    return Setup(path, precision, cfg, net, collector, it, buffer, loss, target, optimizer)
 
-        def update(bs: int = bs) -> None:
-            # exactly train_dqn's update step, at batch size bs
-            dqn_update(buffer.sample(bs), cfg.algo, net, loss_module, optimizer, target, buffer)
 
-        for _ in range(3):
-            update()
-        w0, c0 = _clock()
-        for _ in range(updates):
-            update()
-        w1, c1 = _clock()
-        result["updates"][bs] = (updates / (w1 - w0), updates / (c1 - c0))
-    return result
+def time_collect(s: Setup, batches: int) -> None:
+    w0, c0 = _clock()
+    frames = 0
+    for _ in range(batches):
+        batch = next(s.it)
+        frames += batch.numel()
+        s.buffer.extend(agents_to_samples(batch))
+    w1, c1 = _clock()
+    s.collect[0] += frames
+    s.collect[1] += w1 - w0
+    s.collect[2] += c1 - c0
+
+
+def _update(s: Setup, bs: int) -> None:
+    # exactly train_dqn's update step, at batch size bs
+    dqn_update(s.buffer.sample(bs), s.cfg.algo, s.net, s.loss, s.optimizer, s.target, s.buffer)
+
+
+def time_updates(s: Setup, bs: int, n: int) -> None:
+    for _ in range(2):
+        _update(s, bs)
+    w0, c0 = _clock()
+    for _ in range(n):
+        _update(s, bs)
+    w1, c1 = _clock()
+    acc = s.updates.setdefault(bs, [0, 0.0, 0.0])
+    acc[0] += n
+    acc[1] += w1 - w0
+    acc[2] += c1 - c0
+
+
+def breakdown(s: Setup, bs: int, n: int) -> dict[str, float]:
+    """CPU ms per update in each stage of ``dqn_update`` (same calls, timed one by one)."""
+    from torch import nn
+
+    stages: dict[str, float] = {}
+
+    def tick(key: str, t0: float) -> float:
+        t = time.process_time()
+        stages[key] = stages.get(key, 0.0) + t - t0
+        return t
+
+    for _ in range(n):
+        t = time.process_time()
+        sample = s.buffer.sample(bs)
+        t = tick("PER sample", t)
+        loss = s.loss(sample)["loss"]
+        t = tick("loss forward (3 net passes)", t)
+        s.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        t = tick("backward", t)
+        nn.utils.clip_grad_norm_(s.loss.parameters(), s.cfg.algo.max_grad_norm)
+        s.optimizer.step()
+        t = tick("clip + Adam", t)
+        s.target.step()
+        s.buffer.update_tensordict_priority(sample)
+        tick("target + priorities", t)
+    return {k: 1e3 * v / n for k, v in stages.items()}
+
+
+def layout_table(cfg: Any, n: int, rounds: int) -> list[tuple[str, str, float]]:
+    """updates/s (CPU) at the preset batch size for fp32/bf16 x contiguous/channels_last."""
+    setups = {}
+    for precision in ("fp32", "fast"):
+        for cl in (False, True):
+            s = build(cfg, precision, channels_last=cl)
+            s.collector.shutdown()
+            setups[(s.precision, "channels_last" if cl else "contiguous")] = s
+    for _ in range(rounds):
+        for s in setups.values():
+            time_updates(s, cfg.algo.batch_size, n)
+    return [(p, fmt, s.updates[cfg.algo.batch_size]) for (p, fmt), s in setups.items()]
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--agvs", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--agvs", type=int, nargs="+", default=[1, 2, 4, 8])
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 64, 128])
-    parser.add_argument("--collect-batches", type=int, default=60)
-    parser.add_argument("--updates", type=int, default=60)
+    parser.add_argument("--collect-batches", type=int, default=15, help="per round and path")
+    parser.add_argument("--updates", type=int, default=15, help="per round, path, batch size")
+    parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke run)")
     parser.add_argument("--out", type=Path, default=Path("results/bench_training.md"))
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if args.quick:
-        args.collect_batches, args.updates, args.batch_sizes = 5, 5, [64]
-
-    preset = TrainConfig().algo
+        args.collect_batches, args.updates, args.rounds = 2, 2, 1
+        args.batch_sizes, args.agvs = [64], [1]
+    torch.set_num_threads(args.threads)
+    fast = resolve_precision("auto", "cpu")
+    base = preset(args.agvs[0])
+    fpb, upb, bs0 = base.algo.frames_per_batch, base.algo.updates_per_batch, base.algo.batch_size
     lines = [
-        "# Training throughput (DQN stack)",
+        "# Training throughput (DQN stack): fp32 path vs fast path, same run",
         "",
-        "Command: `python benchmarks/bench_training.py " + " ".join(argv or []) + "`",
-        f"({datetime.date.today()}, torch {torch.__version__}, {os.cpu_count()} CPUs). "
-        f"Preset: {TrainConfig().env.num_envs} warehouses, {preset.frames_per_batch} frames per "
-        f"batch, {preset.updates_per_batch} updates per batch at batch {preset.batch_size}. "
-        "'wall' is wall clock, 'cpu' the process CPU time (the machine may be shared).",
+        "Command: `python benchmarks/bench_training.py " + " ".join(argv) + "`",
+        f"({datetime.date.today()}, torch {torch.__version__}, {os.cpu_count()} CPUs, "
+        f"{args.threads} torch thread(s), load average at start: {load_average()}). "
+        f"fp32 = `precision=fp32` + a no_grad collection policy (the path before issue 15); "
+        f"fast = `precision=auto` (here: **{fast}**) + `InferencePolicy`; both channels_last. "
+        f"Presets `paper_<N>agv`: {base.env.num_envs} warehouses, {fpb} frames per batch, "
+        f"{upb} updates per batch at batch {bs0}. Each cell: wall / CPU time "
+        "(the machine is shared: CPU time is what a core of its own would give); "
+        "x = fast / fp32 (CPU). fp32 and fast alternate in "
+        f"{args.rounds} rounds.",
         "",
+        "| AGVs | path | collection frames/s | "
+        + " | ".join(f"updates/s at batch {b}" for b in args.batch_sizes)
+        + " | preset training frames/s |",
+        "|" + "---|" * (4 + len(args.batch_sizes)),
     ]
-    for threads in args.threads:
-        torch.set_num_threads(threads)
-        load = load_average()
-        lines += [
-            f"## torch threads = {threads} (load average at start: {load})",
-            "",
-            "| AGVs | collection frames/s (wall / cpu) | "
-            + " | ".join(f"updates/s at batch {b} (wall / cpu)" for b in args.batch_sizes)
-            + " | preset training frames/s (wall / cpu) |",
-            "|" + "---|" * (3 + len(args.batch_sizes)),
-        ]
-        for agvs in args.agvs:
-            r = bench(agvs, args.batch_sizes, args.collect_batches, args.updates)
-            ups = r["updates"]
-            tail = " | - |"
-            if preset.batch_size in ups:
-                f, u = preset.frames_per_batch, preset.updates_per_batch
-                up_wall, up_cpu = ups[preset.batch_size]
-                wall = f / (f / r["collect_fps"] + u / up_wall)
-                cpu = f / (f / r["collect_fps_cpu"] + u / up_cpu)
-                tail = f" | {wall:,.0f} / {cpu:,.0f} |"
+    notes = []
+    for agvs in args.agvs:
+        cfg = preset(agvs)
+        setups = {path: build(cfg, path) for path in PATHS}
+        for _ in range(args.rounds):
+            for s in setups.values():
+                time_collect(s, args.collect_batches)
+            for bs in args.batch_sizes:
+                for s in setups.values():
+                    time_updates(s, bs, args.updates)
+        rates = {}
+        for path, s in setups.items():
+            s.collector.shutdown()
+            frames, wall, cpu = s.collect
+            col = (frames / wall, frames / cpu)
+            ups = {b: (n / w, n / c) for b, (n, w, c) in s.updates.items()}
+            tail = (float("nan"), float("nan"))
+            if bs0 in ups:
+                tail = tuple(
+                    fpb / (fpb / col[i] + upb / ups[bs0][i]) for i in range(2)
+                )  # wall, cpu
+            rates[path] = (col, ups, tail)
+        for path in PATHS:
+            col, ups, tail = rates[path]
+            label = path if path == "fp32" else f"fast ({setups[path].precision})"
             row = (
-                f"| {agvs} | {r['collect_fps']:,.0f} / {r['collect_fps_cpu']:,.0f} | "
+                f"| {agvs} | {label} | {col[0]:,.0f} / {col[1]:,.0f} | "
                 + " | ".join(f"{ups[b][0]:.1f} / {ups[b][1]:.1f}" for b in args.batch_sizes)
-                + tail
+                + f" | {tail[0]:,.0f} / {tail[1]:,.0f} |"
             )
             lines.append(row)
             print(row, flush=True)
-        lines.append("")
+        (c32, u32, t32), (cf, uf, tf) = rates["fp32"], rates["fast"]
+        ratio = (
+            f"| {agvs} | **x** | **{cf[1] / c32[1]:.2f}** | "
+            + " | ".join(f"**{uf[b][1] / u32[b][1]:.2f}**" for b in args.batch_sizes)
+            + f" | **{tf[1] / t32[1]:.2f}** |"
+        )
+        lines.append(ratio)
+        print(ratio, flush=True)
+        if agvs == args.agvs[0]:
+            notes = [(path, breakdown(s, bs0, max(4, args.updates))) for path, s in setups.items()]
+    lines += [
+        "",
+        f"## Where an update's time goes (batch {bs0}, {args.agvs[0]} AGV preset, CPU ms per update)",
+        "",
+        "| stage | " + " | ".join(p for p, _ in notes) + " |",
+        "|---|" + "---|" * len(notes),
+    ]
+    for stage in notes[0][1]:
+        lines.append(f"| {stage} | " + " | ".join(f"{d[stage]:.2f}" for _, d in notes) + " |")
+    lines.append("| total | " + " | ".join(f"{sum(d.values()):.2f}" for _, d in notes) + " |")
+    lines += [
+        "",
+        f"## Memory format (updates/s at batch {bs0}, CPU, {args.agvs[0]} AGV preset)",
+        "",
+        "| precision | layout | updates/s (wall / CPU) |",
+        "|---|---|---|",
+    ]
+    for precision, fmt, (n, w, c) in layout_table(preset(args.agvs[0]), args.updates, args.rounds):
+        lines.append(f"| {precision} | {fmt} | {n / w:.1f} / {n / c:.1f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.quick:
