@@ -79,3 +79,28 @@ def test_bf16_dqn_update_keeps_master_weights_optimizer_and_priorities_fp32():
     for index, error in written.items():
         expected = (error + sampler._eps) ** sampler._alpha
         assert sampler._sum_tree[index] == pytest.approx(expected, rel=1e-5)
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_train_dqn_records_the_resolved_precision(tmp_path, tiny, precision):
+    import json
+
+    from sdqn_torchrl.training import train_dqn
+
+    cfg = tiny()
+    cfg.precision = precision
+    summary = train_dqn(cfg, tmp_path)
+    assert summary["precision"] == precision and summary["updates"] > 0
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["precision"] == precision and config["resolved_precision"] == precision
+    weights = torch.load(tmp_path / "policy.pt", weights_only=True)["state_dict"]
+    assert all(w.dtype == torch.float32 for w in weights.values())  # master weights stay fp32
+
+
+def test_train_dqn_refuses_an_unknown_precision(tmp_path, tiny):
+    from sdqn_torchrl.training import train_dqn
+
+    cfg = tiny()
+    cfg.precision = "half"
+    with pytest.raises(ValueError, match="precision must be one of auto, fp32, bf16"):
+        train_dqn(cfg, tmp_path)
