@@ -60,7 +60,8 @@ def _message(err: BaseException) -> str:
 def user_errors(prog: str) -> Callable[[Callable], Callable]:
     """Decorate a Hydra task function: a user error prints one line and exits with status 2.
 
-    Bugs keep their traceback (Hydra prints it). ``HYDRA_FULL_ERROR=1`` shows the traceback of
+    ``raise SystemExit("message")`` inside the app is treated the same way. Bugs keep their
+    traceback (Hydra prints it). ``HYDRA_FULL_ERROR=1`` shows the traceback of
     user errors too.
 
     >>> @user_errors("demo")
@@ -73,6 +74,12 @@ def user_errors(prog: str) -> Callable[[Callable], Callable]:
         def wrapped(*args, **kwargs):
             try:
                 return task(*args, **kwargs)
+            except SystemExit as stop:
+                if not isinstance(stop.code, str):
+                    raise
+                # ``raise SystemExit("message")`` in an app: a user error too, same format
+                print(f"{prog}: error: {stop.code}", file=sys.stderr, flush=True)
+                sys.exit(USER_ERROR_EXIT)
             except Exception as err:
                 if os.environ.get("HYDRA_FULL_ERROR") == "1" or not is_user_error(err):
                     raise

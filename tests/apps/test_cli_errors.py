@@ -163,7 +163,7 @@ CASES = [
         "rollout",
         ["policy=planner", "planner=astar", "progress=false"],
         2,
-        r"unknown planner 'astar'; choose one of",
+        r"planner must be one of",
     ),
     (
         "samna_placeholder",

@@ -75,9 +75,13 @@ def test_quarantine_moves_aside_and_the_previous_checkpoint_loads(tmp_path):
     (second / "manifest.json").write_text("{")
     assert resolve_resume(tmp_path, quarantine=True) == first
     assert not second.exists() and (second.parent / f"corrupt-{second.name}").is_dir()
+    mtimes = {p: p.stat().st_mtime_ns for p in first.rglob("*") if p.is_file()}
     restored = torch.nn.Linear(64, 32)
     VerifiedCheckpoint(model=restored).load(first, components={"model"})
     torch.testing.assert_close(restored.weight + 1.0, net.weight)
+    # loading reads only: same bytes, same modification times
+    assert verify_checkpoint(first) == []
+    assert mtimes == {p: p.stat().st_mtime_ns for p in first.rglob("*") if p.is_file()}
 
 
 def test_every_checkpoint_damaged_is_an_error(tmp_path):
