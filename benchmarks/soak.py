@@ -112,7 +112,7 @@ def soak_env(layout: str, num_agvs: int, num_envs: int, policy: str, agent_steps
     }
 
 
-def soak_train(minutes: float, sample_seconds: float, args: list[str]):
+def soak_train(minutes: float, sample_seconds: float, args: list[str], samples_csv=None):
     run_dir = Path(tempfile.mkdtemp(prefix="soak-train-"))
     cmd = [
         sys.executable,
@@ -143,6 +143,10 @@ def soak_train(minutes: float, sample_seconds: float, args: list[str]):
         proc.send_signal(signal.SIGTERM)
     code = proc.wait(timeout=600)
     warm = [s for s in samples if s[0] * 60 >= min(3.0, minutes / 5)]
+    half = samples[len(samples) // 2 :]
+    if samples_csv is not None:
+        samples_csv.parent.mkdir(parents=True, exist_ok=True)
+        samples_csv.write_text("hours,rss_mb\n" + "".join(f"{h:.5f},{m:.1f}\n" for h, m in samples))
     return {
         "command": " ".join(["sdqn-train", *args, "threads=1", "progress=false"]),
         "minutes": (time.perf_counter() - started) / 60,
@@ -153,6 +157,7 @@ def soak_train(minutes: float, sample_seconds: float, args: list[str]):
         "rss_max": max(s[1] for s in samples) if samples else float("nan"),
         "rss_last": samples[-1][1] if samples else float("nan"),
         "rss_slope_mb_per_hour": slope([s[0] for s in warm], [s[1] for s in warm]),
+        "rss_slope_second_half": slope([s[0] for s in half], [s[1] for s in half]),
         "eval_rows": max(0, len((run_dir / "eval.csv").read_text().splitlines()) - 1)
         if (run_dir / "eval.csv").exists()
         else 0,
@@ -198,7 +203,12 @@ def main() -> None:
         result: dict = {}
         train_proc = threading.Thread(
             target=lambda: result.update(
-                soak_train(args.train_minutes, args.sample_seconds, args.train_args)
+                soak_train(
+                    args.train_minutes,
+                    args.sample_seconds,
+                    args.train_args,
+                    None if args.out is None else args.out.with_suffix(".rss.csv"),
+                )
             )
         )
         train_proc.start()
@@ -244,11 +254,11 @@ def main() -> None:
             f"{', finished early' if train['finished_early'] else ''}).",
             "",
             "| samples | RSS first (MB) | RSS max (MB) | RSS last (MB) | "
-            "RSS slope after warm-up (MB/hour) | eval rows |",
-            "|---|---|---|---|---|---|",
+            "RSS slope after warm-up (MB/hour) | RSS slope, second half (MB/hour) | eval rows |",
+            "|---|---|---|---|---|---|---|",
             f"| {train['samples']} | {train['rss_first']:.0f} | {train['rss_max']:.0f} | "
             f"{train['rss_last']:.0f} | {train['rss_slope_mb_per_hour']:+.1f} | "
-            f"{train['eval_rows']} |",
+            f"{train['rss_slope_second_half']:+.1f} | {train['eval_rows']} |",
             "",
         ]
         print("\n".join(lines[-6:]), flush=True)
