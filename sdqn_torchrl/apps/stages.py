@@ -21,18 +21,29 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir
+from sdqn_torchrl._io import atomic_write_text
+from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
+
+
+def _threads(cfg: DictConfig) -> None:
+    # threads= must hold for every stage, not only training: on a shared machine torch's
+    # default (all cores, spinning OpenMP workers) can be several times slower than 1 thread
+    if cfg.threads:
+        import torch
+
+        torch.set_num_threads(int(cfg.threads))
 
 
 def _source(cfg: DictConfig) -> Path:
+    _threads(cfg)
     if not cfg.source:
-        raise SystemExit(
+        raise ValueError(
             "source=<run directory> is required: the directory written by sdqn-train or "
             "sdqn-pipeline whose artefacts this stage reads (e.g. outputs/quickstart/<date>)"
         )
     path = Path(cfg.source).resolve()
     if not path.is_dir():
-        raise SystemExit(f"source={cfg.source!r} is not a directory")
+        raise ValueError(f"source={cfg.source!r} is not a directory")
     return path
 
 
@@ -41,6 +52,7 @@ def _print(result) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-distill")
 def distill_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_collect, stage_distill
 
@@ -51,6 +63,7 @@ def distill_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-convert")
 def convert_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_convert
 
@@ -60,14 +73,25 @@ def convert_main(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-eval")
 def evaluate_main(cfg: DictConfig) -> None:
-    from sdqn_torchrl.training.stages import stage_evaluate
+    from sdqn_torchrl.training.stages import stage_evaluate, stage_evaluate_shields
 
+    if cfg.eval.shields:  # every policy behind every shield -> shields.json / shields.md
+        data = stage_evaluate_shields(
+            cfg, _source(cfg), which=(cfg.policy,), shields=tuple(cfg.eval.shields)
+        )
+        result = {f"{p}/{s}": m for p, by in data["results"].items() for s, m in by.items()}
+        _print(
+            {k: {kk: vv for kk, vv in v.items() if kk != "jobs_detail"} for k, v in result.items()}
+        )
+        return
     result = stage_evaluate(cfg, _source(cfg), which=(cfg.policy,))
     _print({k: {kk: vv for kk, vv in v.items() if kk != "jobs_detail"} for k, v in result.items()})
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-export")
 def export_main(cfg: DictConfig) -> None:
     from sdqn_torchrl.training.stages import stage_export
 
@@ -188,14 +212,16 @@ def run_pipeline(cfg: DictConfig, run_dir: Path, log=_print_now) -> str:
         note = _stage_notes(name, result or {}, run_dir)
         log(f"{tag}: {note} ({_minutes(time.perf_counter() - t0)})")
     table = stages.summary_table(run_dir)
-    (run_dir / "pipeline_summary.md").write_text(table)
+    atomic_write_text(run_dir / "pipeline_summary.md", table)
     summary = headline(cfg, run_dir, time.perf_counter() - started)
-    (run_dir / "pipeline_headline.md").write_text(summary)
+    atomic_write_text(run_dir / "pipeline_headline.md", summary)
     return summary
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
+@user_errors("sdqn-pipeline")
 def pipeline_main(cfg: DictConfig) -> None:
+    _threads(cfg)
     run_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
     summary = run_pipeline(cfg, run_dir)
     print(f"\nrun directory: {run_dir} (every stage's numbers: pipeline_summary.md)\n")

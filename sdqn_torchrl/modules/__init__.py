@@ -15,6 +15,7 @@ from sdqn_torchrl.modules.snn import SpikingQNet, conversion_rate, to_spiking_po
 
 __all__ = [
     "DuelingQNet",
+    "PIBTPolicy",
     "PLANNERS",
     "PaperActorNet",
     "PaperQNet",
@@ -22,8 +23,22 @@ __all__ = [
     "ShortestPathPolicy",
     "make_planner",
     "SpikingQNet",
+    "TokenPassingPolicy",
     "conversion_rate",
     "to_spiking_policy",
     "kaiming_init_",
     "paper_trunk",
 ]
+
+
+def __getattr__(name: str):
+    # PIBTPolicy imports numba (its compiled kernel): loaded on first use only
+    if name == "PIBTPolicy":
+        from sdqn_torchrl.modules.pibt import PIBTPolicy
+
+        return PIBTPolicy
+    if name == "TokenPassingPolicy":  # numba too
+        from sdqn_torchrl.modules.token_passing import TokenPassingPolicy
+
+        return TokenPassingPolicy
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -17,7 +17,7 @@ from tensordict.nn import TensorDictModuleBase
 from sdqn_torchrl._moves import STAY, action_deltas, resolve_conflicts
 from sdqn_torchrl.envs.layout import WarehouseLayout
 
-__all__ = ["PLANNERS", "ShortestPathPolicy", "make_planner"]
+__all__ = ["PLANNERS", "ShortestPathPolicy", "make_planner", "planner_class"]
 
 #: Planner name -> ``"module:Class"``, imported lazily by :func:`make_planner`.
 PLANNERS: dict[str, str] = {
@@ -43,6 +43,11 @@ def make_planner(name: str, layout: str | WarehouseLayout, **kwargs) -> TensorDi
         >>> type(planner).__name__
         'ShortestPathPolicy'
     """
+    return planner_class(name)(layout, **kwargs)
+
+
+def planner_class(name: str) -> type:
+    """The class of planner ``name`` (imports its module; see :func:`make_planner`)."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; choose one of {sorted(PLANNERS)}")
     module_name, class_name = PLANNERS[name].split(":")
@@ -56,7 +61,7 @@ def make_planner(name: str, layout: str | WarehouseLayout, **kwargs) -> TensorDi
             f"planner {name!r} needs {module_name} ({class_name}), which this installation of "
             f"sdqn_torchrl does not have; available planners: {available}"
         ) from err
-    return getattr(module, class_name)(layout, **kwargs)
+    return getattr(module, class_name)
 
 
 def _importable(target: str) -> bool:
