@@ -1,4 +1,5 @@
-"""Dataclass schemas of the Hydra configuration, mirrored 1:1 by the YAML groups in ``conf/``.
+"""Dataclass schemas of the Hydra configuration, mirrored 1:1 by the YAML groups in ``conf/``
+(``sdqn_torchrl/conf`` in the package; the repository's top-level ``conf/`` links to it).
 
 Registered in Hydra's ``ConfigStore`` as ``base_config`` (the schema ``conf/config.yaml`` starts
 from), so a wrong key or a wrong type fails with Hydra's message before anything runs. The

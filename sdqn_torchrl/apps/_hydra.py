@@ -11,8 +11,10 @@ from pathlib import Path
 
 from sdqn_torchrl.config import register_configs
 
-#: ``conf/`` at the repository root (the package is installed in editable mode, see README).
-CONFIG_PATH = str(Path(__file__).resolve().parents[2] / "conf")
+#: The shipped configs live inside the package (``sdqn_torchrl/conf``, in the wheel too), so every
+#: app works from any directory, installed or editable; the repository's top-level ``conf/`` is
+#: a symlink to it. Users add their own config folders with ``hydra.searchpath=[file://...]``.
+CONFIG_PATH = str(Path(__file__).resolve().parents[1] / "conf")
 
 register_configs()
 
