@@ -34,20 +34,16 @@ def build_policy(cfg: DictConfig, layout):
 
     name = cfg.policy
     if name not in POLICIES:
-        raise SystemExit(f"policy must be one of {list(POLICIES)} for sdqn-rollout, got {name!r}")
+        raise ValueError(f"policy must be one of {list(POLICIES)} for sdqn-rollout, got {name!r}")
     safety = cfg.rollout.safety_filter
     if name == "planner":
         import inspect
 
-        from sdqn_torchrl.modules.planners import PLANNERS
+        from sdqn_torchrl.modules.planners import PLANNERS, planner_class
 
         if cfg.planner not in PLANNERS:
-            raise SystemExit(f"planner must be one of {sorted(PLANNERS)}, got {cfg.planner!r}")
-        try:
-            planner = make_planner(cfg.planner, layout)  # probe the module (lazy import)
-        except ValueError as err:
-            raise SystemExit(str(err)) from err
-        accepted = inspect.signature(type(planner)).parameters
+            raise ValueError(f"planner must be one of {sorted(PLANNERS)}, got {cfg.planner!r}")
+        accepted = inspect.signature(planner_class(cfg.planner)).parameters
         kwargs = {k: v for k, v in (("seed", cfg.seed), ("device", cfg.device)) if k in accepted}
         policy = make_planner(cfg.planner, layout, **kwargs)
         safety = bool(cfg.eval.safety_filter) if safety is None else bool(safety)
@@ -58,18 +54,18 @@ def build_policy(cfg: DictConfig, layout):
     from sdqn_torchrl.training.stages import load_qnet, load_snn
 
     if not cfg.source:
-        raise SystemExit(
+        raise ValueError(
             f"policy={name} needs source=<run directory> (written by sdqn-train or sdqn-pipeline); "
             "policy=planner needs none"
         )
     run_dir = Path(cfg.source).resolve()
     if not run_dir.is_dir():
-        raise SystemExit(f"source={cfg.source!r} is not a directory")
+        raise ValueError(f"source={cfg.source!r} is not a directory")
     file = "student.pt" if name == "student" else "policy.pt"
     net = load_qnet(cfg, run_dir / file)
     grid = tuple(getattr(net, "grid_shape", layout.shape))
     if grid != tuple(layout.shape):
-        raise SystemExit(
+        raise ValueError(
             f"the network in {run_dir / file} was built for a {grid[0]}x{grid[1]} grid, the "
             f"layout {cfg.env.layout!r} is {layout.shape[0]}x{layout.shape[1]}: use a layout of "
             "its size (any fleet size works: env.num_agvs=<n>)"
@@ -99,15 +95,11 @@ def run_rollout(cfg: DictConfig, default_dir: Path) -> dict:
     torch.manual_seed(cfg.seed)
     layout = WarehouseLayout.load(cfg.env.layout)
     policy, title, safety = build_policy(cfg, layout)
-    from sdqn_torchrl.streams import check_eval_config, stream_seed
+    from sdqn_torchrl.streams import eval_stream
 
-    check_eval_config(cfg)
-    # default: the first test job (warehouse 0 of the test stream's env)
-    job_seed = (
-        stream_seed("test", cfg.eval.test_seed)
-        if cfg.rollout.job_seed is None
-        else cfg.rollout.job_seed
-    )
+    # default: a job of the test stream (watching decides nothing, like the reported numbers)
+    test_seed, _ = eval_stream(cfg, "test")
+    job_seed = test_seed if cfg.rollout.job_seed is None else cfg.rollout.job_seed
     env = make_env(
         cfg,
         1,
