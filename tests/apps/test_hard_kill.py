@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -86,7 +87,8 @@ def kill_and_resume(
 ) -> str:
     """Start a run, SIGKILL it (inside save number ``kill_in_save``, or after ``delay`` seconds),
     resume it, and check the result against ``expected``. Returns how the first run ended."""
-    run_dir = workdir / f"run-{scenario}-{kill_in_save}-{delay:.2f}"
+    # a fresh directory per call: a reused one would hold an earlier run's (newer) checkpoints
+    run_dir = workdir / f"run-{scenario}-{kill_in_save}-{delay:.2f}-{uuid.uuid4().hex[:8]}"
     args = [*SCENARIOS[scenario], f"hydra.run.dir={run_dir}"]
     if kill_in_save is not None:
         first = _run(args, workdir, **{FAULT_ENV: str(kill_in_save)})
