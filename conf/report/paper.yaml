@@ -37,8 +37,6 @@ algorithm_runs:
 latency: results/snn_latency.md
 planners:
   - results/planner_job.md
-  - results/pibt_jobs.md
-  - results/planner_baselines.md
 
 # The paper's own numbers (/work/shared/paper/sdqn-rmfs.tex, Tables I-III), as data.
 paper:
