@@ -1,4 +1,5 @@
-"""Dataclass schemas of the Hydra configuration, mirrored 1:1 by the YAML groups in ``conf/``.
+"""Dataclass schemas of the Hydra configuration, mirrored 1:1 by the YAML groups in ``conf/``
+(``sdqn_torchrl/conf`` in the package; the repository's top-level ``conf/`` links to it).
 
 Registered in Hydra's ``ConfigStore`` as ``base_config`` (the schema ``conf/config.yaml`` starts
 from), so a wrong key or a wrong type fails with Hydra's message before anything runs. The
@@ -268,7 +269,7 @@ class RolloutConfig:
 
     steps: int = 300  # env steps animated (0: until the job ends, at most eval.max_steps)
     every: int = 1  # draw every n-th step
-    job_seed: int | None = None  # the job (env seed); default: eval.seed
+    job_seed: int | None = None  # the job (env seed); default: the test stream's seed
     safety_filter: bool | None = (
         None  # None: as sdqn-eval (ann/planner: eval.safety_filter; student/snn: on)
     )

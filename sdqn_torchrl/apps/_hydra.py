@@ -11,8 +11,10 @@ from pathlib import Path
 
 from sdqn_torchrl.config import register_configs
 
-#: ``conf/`` at the repository root (the package is installed in editable mode, see README).
-CONFIG_PATH = str(Path(__file__).resolve().parents[2] / "conf")
+#: The shipped configs live inside the package (``sdqn_torchrl/conf``, in the wheel too), so every
+#: app works from any directory, installed or editable; the repository's top-level ``conf/`` is
+#: a symlink to it. Users add their own config folders with ``hydra.searchpath=[file://...]``.
+CONFIG_PATH = str(Path(__file__).resolve().parents[1] / "conf")
 
 register_configs()
 
@@ -60,7 +62,8 @@ def _message(err: BaseException) -> str:
 def user_errors(prog: str) -> Callable[[Callable], Callable]:
     """Decorate a Hydra task function: a user error prints one line and exits with status 2.
 
-    Bugs keep their traceback (Hydra prints it). ``HYDRA_FULL_ERROR=1`` shows the traceback of
+    ``raise SystemExit("message")`` inside the app is treated the same way. Bugs keep their
+    traceback (Hydra prints it). ``HYDRA_FULL_ERROR=1`` shows the traceback of
     user errors too.
 
     >>> @user_errors("demo")
@@ -73,6 +76,12 @@ def user_errors(prog: str) -> Callable[[Callable], Callable]:
         def wrapped(*args, **kwargs):
             try:
                 return task(*args, **kwargs)
+            except SystemExit as stop:
+                if not isinstance(stop.code, str):
+                    raise
+                # ``raise SystemExit("message")`` in an app: a user error too, same format
+                print(f"{prog}: error: {stop.code}", file=sys.stderr, flush=True)
+                sys.exit(USER_ERROR_EXIT)
             except Exception as err:
                 if os.environ.get("HYDRA_FULL_ERROR") == "1" or not is_user_error(err):
                     raise

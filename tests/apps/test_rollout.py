@@ -88,13 +88,13 @@ def test_the_filter_counts_overrides_of_a_colliding_policy(run_dir):
 
 
 def test_clear_errors(run_dir, tmp_path):
-    with pytest.raises(SystemExit, match="needs source="):
+    with pytest.raises(ValueError, match="needs source="):
         run_rollout(_cfg(["policy=snn"]), tmp_path)
-    with pytest.raises(SystemExit, match="16x16 grid"):
+    with pytest.raises(ValueError, match="16x16 grid"):
         run_rollout(_cfg([f"source={run_dir}", "policy=ann", "env.layout=large"]), tmp_path)
-    with pytest.raises(SystemExit, match="planner must be one of"):
+    with pytest.raises(ValueError, match="planner must be one of"):
         run_rollout(_cfg(["policy=planner", "planner=astar"]), tmp_path)
-    with pytest.raises(SystemExit, match="policy must be one of"):
+    with pytest.raises(ValueError, match="policy must be one of"):
         run_rollout(_cfg(["policy=teacher"]), tmp_path)
 
 
