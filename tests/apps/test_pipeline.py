@@ -28,6 +28,7 @@ TINY = [
     "distill.epochs=1",
     "distill.batch_size=32",
     "convert.sweep_scales=[1.0,7.0]",
+    "convert.timesteps=4",  # the quickstart deploys T=16; these tests check the paper's T=4
     "convert.sweep_timesteps=[1,4]",
     "convert.sweep_spike_modes=[multi,single]",
     "convert.sweep_states=40",
@@ -81,7 +82,7 @@ def test_progress_line_per_stage_and_a_headline_for_the_newcomer(pipeline_run):
     assert all(line.endswith("...") for line in lines[::2])
     assert all(line.rstrip().endswith(" s)") for line in lines[1::2])  # each with its time
     assert "Speck PASS" in lines[-1] and "CR " in lines[7]
-    assert "| ANN |" in summary and "| SNN + safety filter (stay) |" in summary
+    assert "| ANN |" in summary and "| SNN + safety filter (best_safe) |" in summary
     assert "Conversion rate" in summary and "Speck: PASS" in summary
     assert f"Artefacts: {run_dir}" in summary and "learning_curve.png" in summary
     assert "Total time:" in summary
