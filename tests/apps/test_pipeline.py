@@ -207,7 +207,7 @@ def test_a_dataset_collected_differently_is_not_reused(pipeline_run):
 
 
 def test_the_held_out_split_is_by_episode_and_recorded(pipeline_run):
-    cfg, run_dir, _ = pipeline_run
+    cfg, run_dir, *_ = pipeline_run
     meta = json.loads((run_dir / "trajectories" / "dataset.json").read_text())
     split = meta["split"]
     assert split["by"] == "episode" and split["heldout_fraction"] == 0.2
@@ -221,7 +221,7 @@ def test_the_held_out_split_is_by_episode_and_recorded(pipeline_run):
 
 
 def test_a_stage_refuses_another_split_than_the_recorded_one(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     for override, named in (
         ("collect.heldout_fraction=0.3", "collect.heldout_fraction=0.2"),
         ("collect.split_seed=5", "collect.split_seed=0"),
@@ -235,7 +235,7 @@ def test_a_stage_refuses_another_split_than_the_recorded_one(pipeline_run):
 def test_a_dataset_without_a_recorded_split_is_refused(pipeline_run, tmp_path):
     import shutil
 
-    cfg, run_dir, _ = pipeline_run
+    cfg, run_dir, *_ = pipeline_run
     shutil.copytree(run_dir / "trajectories", tmp_path / "trajectories")
     meta_file = tmp_path / "trajectories" / "dataset.json"
     meta = json.loads(meta_file.read_text())
@@ -246,13 +246,13 @@ def test_a_dataset_without_a_recorded_split_is_refused(pipeline_run, tmp_path):
 
 
 def test_the_removed_eval_seed_fails_naming_the_two_streams(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     with pytest.raises(ValueError, match="eval.validation_seed.*eval.test_seed"):
         stages.stage_evaluate(_cfg([*TINY, "eval.seed=3"]), run_dir, which=("ann",))
 
 
 def test_output_suffixes_name_the_files(pipeline_run):
-    _, run_dir, _ = pipeline_run
+    _, run_dir, *_ = pipeline_run
     over = [*TINY, "convert.output_suffix=_k7", "convert.sweep_scales=[7.0]"]
     over += ["convert.sweep_timesteps=[]", "convert.sweep_spike_modes=[multi]"]
     before = (run_dir / "snn.json").read_text()
