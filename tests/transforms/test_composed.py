@@ -24,6 +24,7 @@ def test_public_api():
         "DistanceShaping",
         "SafetyFilter",
         "StallLimit",
+        "StepsSinceGoal",
     ]
 
 
