@@ -61,7 +61,7 @@ from sdqn_torchrl.training.inference import InferencePolicy
 from sdqn_torchrl.training.precision import resolve_precision
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
-PATHS = ("fp32", "fast")
+PATHS = ("before", "fp32", "fast")
 
 
 def preset(agvs: int) -> Any:
@@ -97,8 +97,10 @@ class Setup:
     updates: dict = field(default_factory=dict)  # batch size -> [n, wall, cpu]
 
 
-def build(cfg: Any, path: str, channels_last: bool = True) -> Setup:
-    precision = "fp32" if path == "fp32" else resolve_precision("auto", "cpu")
+def build(cfg: Any, path: str, channels_last: bool | None = None) -> Setup:
+    precision = resolve_precision("auto", "cpu") if path == "fast" else "fp32"
+    if channels_last is None:
+        channels_last = path != "before"
     torch.manual_seed(0)
     env = make_env(cfg, cfg.env.num_envs, seed=0)
     net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, env.base_env.layout.shape)
@@ -109,7 +111,7 @@ def build(cfg: Any, path: str, channels_last: bool = True) -> Setup:
     egreedy = EGreedyModule(
         env.full_action_spec_unbatched, eps_init=0.1, eps_end=0.1, action_key=("agents", "action")
     )
-    policy_cls = TensorDictSequential if path == "fp32" else InferencePolicy
+    policy_cls = InferencePolicy if path == "fast" else TensorDictSequential
     collector = Collector(
         env,
         policy_cls(actor, egreedy),
@@ -126,6 +128,8 @@ def build(cfg: Any, path: str, channels_last: bool = True) -> Setup:
     loss, target, optimizer = build_dqn_objective(
         cfg.algo, make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False)
     )
+    if path == "before":  # the for-loop Adam of the code before issue 15
+        optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr)
     return Setup(path, precision, cfg, net, collector, it, buffer, loss, target, optimizer)
 
 
@@ -228,12 +232,15 @@ def main(argv: list[str] | None = None) -> None:
         "Command: `python benchmarks/bench_training.py " + " ".join(argv) + "`",
         f"({datetime.date.today()}, torch {torch.__version__}, {os.cpu_count()} CPUs, "
         f"{args.threads} torch thread(s), load average at start: {load_average()}). "
-        f"fp32 = `precision=fp32` + a no_grad collection policy (the path before issue 15); "
-        f"fast = `precision=auto` (here: **{fast}**) + `InferencePolicy`; both channels_last. "
+        "before = the training path before issue 15 (fp32, contiguous memory format, for-loop "
+        "Adam, a no_grad collection policy); "
+        "fp32 = today's code with `precision=fp32` (channels_last, fused Adam, no_grad policy); "
+        f"fast = `precision=auto` (here: **{fast}**: bf16 weights cast per call, oneDNN "
+        "conv+ReLU fusion) + `InferencePolicy`. "
         f"Presets `paper_<N>agv`: {base.env.num_envs} warehouses, {fpb} frames per batch, "
         f"{upb} updates per batch at batch {bs0}. Each cell: wall / CPU time "
         "(the machine is shared: CPU time is what a core of its own would give); "
-        "x = fast / fp32 (CPU). fp32 and fast alternate in "
+        "x = fast / fp32 and fast / before (CPU). The paths alternate in "
         f"{args.rounds} rounds.",
         "",
         "| AGVs | path | collection frames/s | "
@@ -265,7 +272,7 @@ def main(argv: list[str] | None = None) -> None:
             rates[path] = (col, ups, tail)
         for path in PATHS:
             col, ups, tail = rates[path]
-            label = path if path == "fp32" else f"fast ({setups[path].precision})"
+            label = f"fast ({setups[path].precision})" if path == "fast" else path
             row = (
                 f"| {agvs} | {label} | {col[0]:,.0f} / {col[1]:,.0f} | "
                 + " | ".join(f"{ups[b][0]:.1f} / {ups[b][1]:.1f}" for b in args.batch_sizes)
@@ -273,14 +280,16 @@ def main(argv: list[str] | None = None) -> None:
             )
             lines.append(row)
             print(row, flush=True)
-        (c32, u32, t32), (cf, uf, tf) = rates["fp32"], rates["fast"]
-        ratio = (
-            f"| {agvs} | **x** | **{cf[1] / c32[1]:.2f}** | "
-            + " | ".join(f"**{uf[b][1] / u32[b][1]:.2f}**" for b in args.batch_sizes)
-            + f" | **{tf[1] / t32[1]:.2f}** |"
-        )
-        lines.append(ratio)
-        print(ratio, flush=True)
+        cf, uf, tf = rates["fast"]
+        for ref in ("fp32", "before"):
+            c32, u32, t32 = rates[ref]
+            ratio = (
+                f"| {agvs} | **x fast / {ref}** | **{cf[1] / c32[1]:.2f}** | "
+                + " | ".join(f"**{uf[b][1] / u32[b][1]:.2f}**" for b in args.batch_sizes)
+                + f" | **{tf[1] / t32[1]:.2f}** |"
+            )
+            lines.append(ratio)
+            print(ratio, flush=True)
         if agvs == args.agvs[0]:
             notes = [(path, breakdown(s, bs0, max(4, args.updates))) for path, s in setups.items()]
     lines += [

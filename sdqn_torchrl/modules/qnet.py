@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Sequence
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 __all__ = [
     "PaperQNet",
@@ -15,6 +15,7 @@ __all__ = [
     "PaperValueNet",
     "paper_trunk",
     "kaiming_init_",
+    "run_low_precision",
 ]
 
 
@@ -85,6 +86,102 @@ def kaiming_init_(module: nn.Module) -> nn.Module:
     return module
 
 
+def _fused_conv_relu_op():
+    """oneDNN's convolution with a fused ReLU post-op (``None`` where this torch build has none).
+
+    ``torch.ops.mkldnn._convolution_pointwise`` is what inductor emits for conv + ReLU on CPU;
+    it is a private op, so its presence is probed once and every caller falls back to
+    ``conv2d`` + ``relu`` without it.
+    """
+    if not torch.backends.mkldnn.is_available():
+        return None
+    try:
+        return torch.ops.mkldnn._convolution_pointwise
+    except (AttributeError, RuntimeError):  # pragma: no cover - builds without the op
+        return None
+
+
+_FUSED = _fused_conv_relu_op()
+
+
+def _conv_relu_nograd(x: torch.Tensor, conv: nn.Conv2d, weight, bias) -> torch.Tensor:
+    return _FUSED(
+        x, weight, bias, list(conv.padding), list(conv.stride), list(conv.dilation),
+        conv.groups, "relu", [], "",
+    )  # fmt: skip
+
+
+class _ConvReLU(torch.autograd.Function):
+    """``relu(conv2d(x, w, b))`` in one oneDNN call; backward through the saved output.
+
+    The ReLU's backward needs only its output (``grad * (y > 0)``), so nothing but ``x``, ``w``
+    and ``y`` is saved, and the forward skips the separate elementwise pass (a fifth of a bf16
+    update's time on a CPU: ``benchmarks/bench_training.py``).
+    """
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, conv):  # type: ignore[override]
+        y = _conv_relu_nograd(x, conv, weight, bias)
+        ctx.save_for_backward(x, weight, y)
+        ctx.conv = (list(conv.stride), list(conv.padding), list(conv.dilation), conv.groups)
+        ctx.has_bias = bias is not None
+        return y
+
+    @staticmethod
+    def backward(ctx, grad):  # type: ignore[override]
+        x, weight, y = ctx.saved_tensors
+        stride, padding, dilation, groups = ctx.conv
+        grad = torch.ops.aten.threshold_backward(grad, y, 0)
+        mask = [ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.has_bias]
+        gx, gw, gb = torch.ops.aten.convolution_backward(
+            grad,
+            x,
+            weight,
+            [weight.shape[0]] if ctx.has_bias else None,
+            stride,
+            padding,
+            dilation,
+            False,
+            [0, 0],
+            groups,
+            mask,
+        )
+        return gx, gw, gb if ctx.has_bias else None, None
+
+
+def run_low_precision(layers: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``layers(x)`` with every convolution computed in ``dtype`` from explicitly cast weights.
+
+    The lean replacement of ``torch.autocast`` for this network family (convolutions, ReLU,
+    average pooling, flatten): each weight is cast once per call, the input must already be in
+    ``dtype``, and on CPU each convolution + ReLU pair is one oneDNN call with a fused ReLU
+    (with a hand-written backward when gradients are needed). Measured on the paper network at
+    batch 64, 1 thread, bf16 on AMX: a forward pass 5.0 ms with autocast, 2.9 ms here.
+    Weights and their gradients stay in their own (fp32) dtype: the cast is differentiable.
+    """
+    modules = list(layers)
+    fused = _FUSED is not None and x.device.type == "cpu"
+    i = 0
+    while i < len(modules):
+        layer = modules[i]
+        if type(layer) is nn.Conv2d and layer.padding_mode == "zeros":
+            weight = layer.weight.to(dtype)
+            bias = layer.bias.to(dtype) if layer.bias is not None else None
+            relu = i + 1 < len(modules) and type(modules[i + 1]) is nn.ReLU
+            if relu and fused:
+                if torch.is_grad_enabled() and (weight.requires_grad or x.requires_grad):
+                    x = _ConvReLU.apply(x, weight, bias, layer)
+                else:
+                    x = _conv_relu_nograd(x, layer, weight, bias)
+                i += 2
+                continue
+            x = F.conv2d(x, weight, bias, layer.stride, layer.padding, layer.dilation, layer.groups)
+        else:
+            x = layer(x)
+        i += 1
+    return x
+
+
 class _GridNet(nn.Module):
     """Shared plumbing: accepts ``[*B, C, H, W]`` with any number of leading dims."""
 
@@ -114,16 +211,15 @@ class _GridNet(nn.Module):
         fmt = torch.channels_last if self._channels_last else torch.preserve_format
         return flat.to(dtype=dtype, memory_format=fmt), lead
 
-    def _autocast(self, device: torch.device):
+    def _run(self, layers: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+        """``layers(x)`` in the compute dtype (see :func:`run_low_precision`)."""
         if self._autocast_dtype is None:
-            return contextlib.nullcontext()
-        return torch.autocast(device.type, dtype=self._autocast_dtype)
+            return layers(x)
+        return run_low_precision(layers, x.to(self._autocast_dtype), self._autocast_dtype)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         flat, lead = self._flatten_input(x)
-        with self._autocast(flat.device):
-            out = self.net(flat)
-        return out.float().reshape(*lead, -1)
+        return self._run(self.net, flat).float().reshape(*lead, -1)
 
     def channels_last_(self) -> _GridNet:
         """Store weights (and feed inputs) in ``channels_last``: ~1.3x faster fp32 convs on CPU,
@@ -133,9 +229,11 @@ class _GridNet(nn.Module):
         return self
 
     def set_precision(self, precision: str) -> _GridNet:
-        """Compute dtype of the forward pass: ``"fp32"`` or ``"bf16"`` (autocast).
+        """Compute dtype of the forward pass: ``"fp32"`` or ``"bf16"``.
 
-        Weights stay fp32 (autocast casts them per call) and the output is always fp32, so
+        In bf16 the convolutions run on bf16 copies of the weights cast at each call
+        (:func:`run_low_precision`, a leaner equivalent of ``torch.autocast`` that also fuses
+        each convolution with its ReLU on CPU). Weights stay fp32 and the output is always fp32, so
         losses, TD targets and priorities built on it are fp32. ``"auto"`` is resolved by
         :func:`sdqn_torchrl.training.precision.resolve_precision`. A new network is fp32; a
         state dict carries no precision.
@@ -249,10 +347,9 @@ class DuelingQNet(_GridNet):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         flat, lead = self._flatten_input(x)
-        with self._autocast(flat.device):
-            features = self.net(flat)
-            value = self.value(features).flatten(1).float()
-            advantage = self.advantage(features).flatten(1).float()
+        features = self._run(self.net, flat)
+        value = self._run(self.value, features).flatten(1).float()
+        advantage = self._run(self.advantage, features).flatten(1).float()
         q = value + advantage - advantage.mean(dim=-1, keepdim=True)
         return q.reshape(*lead, -1)
 

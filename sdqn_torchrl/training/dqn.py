@@ -66,6 +66,7 @@ __all__ = [
     "margin_loss",
     "build_dqn_objective",
     "build_replay_buffer",
+    "make_adam",
     "dqn_update",
     "train_dqn",
 ]
@@ -181,8 +182,23 @@ def build_dqn_objective(
         target_updater = SoftUpdate(loss_module, tau=algo.tau)
     else:
         raise ValueError(f"algo.target_update must be 'hard' or 'soft', got {algo.target_update!r}")
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=algo.lr)
+    optimizer = make_adam(loss_module.parameters(), lr=algo.lr)
     return loss_module, target_updater, optimizer
+
+
+def make_adam(params, lr: float, fused: bool | None = None) -> torch.optim.Adam:
+    """Adam with torch's fused kernel where every parameter is a CPU / CUDA float tensor.
+
+    One fused kernel instead of a Python loop of ~10 ops per parameter tensor: the step cost
+    1.6 ms less per update on the paper network at batch 64 (``benchmarks/bench_training.py``).
+    Same algorithm and state (fp32 moments), so checkpoints load either way.
+    """
+    params = list(params)
+    if fused is None:
+        fused = bool(params) and all(
+            p.device.type in ("cpu", "cuda") and p.dtype.is_floating_point for p in params
+        )
+    return torch.optim.Adam(params, lr=lr, fused=fused or None)
 
 
 def build_replay_buffer(algo: Any, device: str | torch.device) -> TensorDictReplayBuffer:

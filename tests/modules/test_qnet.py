@@ -172,3 +172,52 @@ def test_bool_planes_are_converted_once_into_the_compute_layout():
     assert flat.is_contiguous(memory_format=torch.channels_last)
     plain, _ = PaperQNet(5, 5)._flatten_input(torch.zeros(4, 5, 16, 16, dtype=torch.bool))
     assert plain.dtype == torch.float32 and plain.is_contiguous()
+
+
+@pytest.mark.parametrize("cls", [PaperQNet, DuelingQNet])
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_bf16_forward_and_grads_match_torch_autocast(cls, channels_last):
+    # the lean bf16 path (explicit weight casts, fused conv+ReLU) computes what autocast does
+    torch.manual_seed(0)
+    net = cls(5, 5)
+    if channels_last:
+        net.channels_last_()
+    x = observations(16).bool()
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        flat = x.to(torch.bfloat16).contiguous(memory_format=fmt)
+        features = net.net(flat)
+        if cls is PaperQNet:
+            ref = features.float()
+        else:
+            value = net.value(features).flatten(1).float()
+            advantage = net.advantage(features).flatten(1).float()
+            ref = value + advantage - advantage.mean(-1, keepdim=True)
+    ref.square().sum().backward()
+    ref_grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    q = net.set_precision("bf16")(x)
+    assert torch.allclose(q, ref, atol=1e-5, rtol=1e-3)
+    q.square().sum().backward()
+    for grad, expected in zip((p.grad for p in net.parameters()), ref_grads):
+        assert grad.dtype == torch.float32
+        assert torch.allclose(grad, expected, atol=1e-4, rtol=1e-2)
+    with torch.inference_mode():  # the collection policy's path: fused, no autograd
+        assert torch.allclose(net(x), q.detach(), atol=1e-6)
+
+
+def test_bf16_path_without_the_fused_op_gives_the_same_network(monkeypatch):
+    import sdqn_torchrl.modules.qnet as qnet
+
+    torch.manual_seed(0)
+    net = PaperQNet(5, 5).channels_last_().set_precision("bf16")
+    x = observations(8).bool()
+    q = net(x)
+    q.sum().backward()
+    grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    monkeypatch.setattr(qnet, "_FUSED", None)  # a torch build without oneDNN's pointwise conv
+    plain = net(x)
+    plain.sum().backward()
+    assert torch.allclose(plain, q, atol=1e-6)
+    assert all(torch.allclose(p.grad, g, atol=1e-5) for p, g in zip(net.parameters(), grads))

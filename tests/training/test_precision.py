@@ -104,3 +104,21 @@ def test_train_dqn_refuses_an_unknown_precision(tmp_path, tiny):
     cfg.precision = "half"
     with pytest.raises(ValueError, match="precision must be one of auto, fp32, bf16"):
         train_dqn(cfg, tmp_path)
+
+
+def test_dqn_adam_is_fused_on_cpu_and_steps_like_the_for_loop_adam():
+    from sdqn_torchrl.training.dqn import make_adam
+
+    torch.manual_seed(0)
+    nets = [torch.nn.Linear(4, 3) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    fused, plain = make_adam(nets[0].parameters(), 1e-2), make_adam(nets[1].parameters(), 1e-2, False)
+    assert fused.param_groups[0]["fused"] and not plain.param_groups[0]["fused"]
+    x = torch.randn(8, 4)
+    for _ in range(3):
+        for net, opt in zip(nets, (fused, plain)):
+            opt.zero_grad()
+            net(x).square().sum().backward()
+            opt.step()
+    for a, b in zip(nets[0].parameters(), nets[1].parameters()):
+        assert torch.allclose(a, b, atol=1e-6)
