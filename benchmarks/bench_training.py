@@ -207,6 +207,128 @@ def layout_table(cfg: Any, n: int, rounds: int) -> list[tuple[str, str, float]]:
     return [(p, fmt, s.updates[cfg.algo.batch_size]) for (p, fmt), s in setups.items()]
 
 
+def train_loop_rate(cfg: Any, kind: str, batches: int, warmup: int, workers: int) -> dict:
+    """Frames/s and updates/s of ``train_dqn``'s DQN loop with ``collector=kind``.
+
+    The loop of :func:`~sdqn_torchrl.training.train_dqn` without evaluation and checkpoints
+    (which stay on the learner and cost the same for every kind): collector batch -> epsilon
+    step -> per-AGV samples -> replay -> ``updates_per_batch`` DQN updates -> weights pushed to
+    the workers. ``warmup`` batches (worker start-up, a replay buffer to sample from) are not
+    timed. CPU time: the learner's process, and the workers' (children, counted once they
+    exited) where the collector runs them.
+    """
+    import resource
+
+    from sdqn_torchrl.training.collectors import collector_kind, make_collector, push_weights
+    from sdqn_torchrl.training.dqn import seed_everything
+
+    cfg.collector.name = kind
+    cfg.collector.num_workers = workers if kind != "single" else 1
+    seed_everything(0)
+    precision = resolve_precision("auto", "cpu")
+    env = make_env(cfg, cfg.env.num_envs, seed=0) if kind == "single" else None
+    shape_env = env if env is not None else make_env(cfg, 1, seed=0)
+    net = build_qnet(
+        cfg, observation_channels(cfg), cfg.env.num_actions, shape_env.base_env.layout.shape
+    )
+    net.channels_last_(weights=collector_kind(cfg) != "distributed").set_precision(precision)
+    egreedy = EGreedyModule(
+        shape_env.full_action_spec_unbatched,
+        eps_init=1.0,
+        eps_end=0.05,
+        annealing_num_steps=10_000,
+        action_key=("agents", "action"),
+    )
+    policy = InferencePolicy(make_qvalue_actor(net, cfg.env.num_actions), egreedy)
+    loss, target, optimizer = build_dqn_objective(
+        cfg.algo, make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False)
+    )
+    buffer = build_replay_buffer(cfg.algo, "cpu")
+    algo = cfg.algo
+    collector = make_collector(cfg, policy, env, seed=0)
+    frames = updates = 0
+    t0 = c0 = None
+    for i, batch in enumerate(collector):
+        if i == warmup:
+            frames = updates = 0
+            t0, c0 = _clock()
+        frames += batch.numel()
+        egreedy.step(batch.numel())
+        buffer.extend(agents_to_samples(batch))
+        if len(buffer) >= algo.batch_size:
+            for _ in range(algo.updates_per_batch):
+                dqn_update(buffer.sample(), algo, net, loss, optimizer, target, buffer)
+                updates += 1
+        push_weights(collector)
+        if i + 1 >= warmup + batches:
+            break
+    wall, cpu = _clock()
+    wall, cpu = wall - t0, cpu - c0
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    collector.shutdown()
+    children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    worker_cpu = (children1.ru_utime + children1.ru_stime) - (
+        children0.ru_utime + children0.ru_stime
+    )
+    return {
+        "kind": kind,
+        "workers": cfg.collector.num_workers if kind != "single" else 0,
+        "frames": frames,
+        "updates": updates,
+        "wall": wall,
+        "learner_cpu": cpu,
+        "worker_cpu": worker_cpu,
+    }
+
+
+def collector_main(args: Any, argv: list[str]) -> None:
+    """``--collector KIND ...``: the training loop's frames/s and updates/s per collector kind."""
+    torch.set_num_threads(args.threads)
+    lines = [
+        "# Training throughput per collector kind (issue 18), same run",
+        "",
+        "Command: `python benchmarks/bench_training.py " + " ".join(argv) + "`",
+        f"({datetime.date.today()}, torch {torch.__version__}, {os.cpu_count()} CPUs, "
+        f"{args.threads} torch thread(s) in the learner and in each worker, precision "
+        f"{resolve_precision('auto', 'cpu')}, load average at start: {load_average()}). "
+        f"The DQN loop of `train_dqn` (no evaluation / checkpoints) on the `paper_<N>agv` "
+        f"preset for {args.loop_batches} timed batches after {args.loop_warmup} untimed ones; "
+        "every batch gets the preset's updates, so updates per frame are equal across kinds. "
+        "Rates are wall clock (the point of worker processes is parallel cores); CPU: the "
+        "learner's process / the workers' (children, after shutdown). x = frames/s over "
+        "`single` in the same round; kinds alternate in "
+        f"{args.rounds} rounds.",
+        "",
+        "| AGVs | round | collector | workers | frames/s | updates/s | updates per frame | "
+        "learner CPU s | worker CPU s | x frames/s vs single |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for agvs in args.agvs:
+        for r in range(args.rounds):
+            base = None
+            for kind in args.collector:
+                cfg = preset(agvs)
+                cfg.threads = args.threads
+                if kind == "distributed":
+                    cfg.collector.launcher = "mp"
+                res = train_loop_rate(cfg, kind, args.loop_batches, args.loop_warmup, args.workers)
+                fps = res["frames"] / res["wall"]
+                base = fps if kind == "single" or base is None else base
+                row = (
+                    f"| {agvs} | {r + 1} | {kind} | {res['workers']} | {fps:,.0f} | "
+                    f"{res['updates'] / res['wall']:.1f} | "
+                    f"{res['updates'] / max(res['frames'], 1):.4f} | "
+                    f"{res['learner_cpu']:.1f} | {res['worker_cpu']:.1f} | {fps / base:.2f} |"
+                )
+                lines.append(row)
+                print(row, flush=True)
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out_collectors is not None:
+        args.out_collectors.parent.mkdir(parents=True, exist_ok=True)
+        args.out_collectors.write_text(text)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1)
@@ -217,8 +339,25 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke run)")
     parser.add_argument("--out", type=Path, default=Path("results/bench_training.md"))
+    parser.add_argument(
+        "--collector",
+        nargs="+",
+        choices=["single", "multi_sync", "multi_async", "distributed"],
+        help="measure the training loop per collector kind instead (issue 18)",
+    )
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (--collector)")
+    parser.add_argument("--loop-batches", type=int, default=150, help="timed batches per kind")
+    parser.add_argument("--loop-warmup", type=int, default=20, help="untimed batches per kind")
+    parser.add_argument(
+        "--out-collectors", type=Path, default=None, help="markdown file (--collector)"
+    )
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    if args.collector:
+        if args.quick:
+            args.loop_batches, args.loop_warmup, args.rounds = 4, 2, 1
+        collector_main(args, argv)
+        return
     if args.quick:
         args.collect_batches, args.updates, args.rounds = 2, 2, 1
         args.batch_sizes, args.agvs = [64], [1]

@@ -21,6 +21,7 @@ __all__ = [
     "AlgoConfig",
     "EvalConfig",
     "LoggerConfig",
+    "CollectorConfig",
     "CollectConfig",
     "DistillConfig",
     "ConvertConfig",
@@ -201,6 +202,30 @@ class LoggerConfig:
 
 
 @dataclass
+class CollectorConfig:
+    """Where training frames are collected (``training/collectors.py``; ``conf/collector/``).
+
+    ``name``: ``single`` (torchrl ``Collector`` in the learner's process), ``multi_sync`` /
+    ``multi_async`` (``MultiSyncCollector`` / ``MultiAsyncCollector``: ``num_workers`` worker
+    processes, each with its own ``env.num_envs`` warehouses) or ``distributed``
+    (``DistributedCollector``: ``num_workers`` nodes over torch.distributed, ``backend``,
+    ``launcher`` ``mp`` (local processes) | ``submitit`` (SLURM, executor parameters in
+    ``slurm``) | ``submitit_delayed``, rank 0 listening on ``tcp_port``; ``sync``: each batch
+    stacks ``frames_per_batch / num_workers`` frames of every node (default; ``false``:
+    first-come-first-served batches, where torchrl 0.15 always serves the lowest ready rank
+    first, so a learner slower than one node's collection keeps taking that node's batches).
+    """
+
+    name: str = "single"
+    num_workers: int = 1
+    backend: str = "gloo"
+    launcher: str = "mp"
+    tcp_port: int = 10_003
+    sync: bool = True
+    slurm: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
 class CollectConfig:
     """Trajectory dataset of the trained policy (the SNN stage's states)."""
 
@@ -295,6 +320,7 @@ class TrainConfig:
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
     collect: CollectConfig = field(default_factory=CollectConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
     convert: ConvertConfig = field(default_factory=ConvertConfig)

@@ -9,6 +9,7 @@ defaults:
   - model: paper_qnet
   - algo: ddqn
   - logger: csv
+  - collector: single
   - _self_
   - experiment: null
 

@@ -149,6 +149,13 @@ class _ConvReLU(torch.autograd.Function):
         return gx, gw, gb if ctx.has_bias else None, None
 
 
+def _is_channels_last(x: torch.Tensor) -> bool:
+    # a [N, C, 1, 1] tensor is both: prefer the layout its strides were made for
+    return x.is_contiguous(memory_format=torch.channels_last) and not (
+        x.is_contiguous() and x.shape[-1] * x.shape[-2] > 1
+    )
+
+
 def run_low_precision(layers: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """``layers(x)`` with every convolution computed in ``dtype`` from explicitly cast weights.
 
@@ -161,11 +168,14 @@ def run_low_precision(layers: nn.Sequential, x: torch.Tensor, dtype: torch.dtype
     """
     modules = list(layers)
     fused = _FUSED is not None and x.device.type == "cpu"
+    # the cast also lays the weights out like the input: fp32 master weights may stay in the
+    # default layout (torch.distributed's gloo sends only contiguous tensors)
+    fmt = torch.channels_last if x.dim() == 4 and _is_channels_last(x) else torch.preserve_format
     i = 0
     while i < len(modules):
         layer = modules[i]
         if type(layer) is nn.Conv2d and layer.padding_mode == "zeros":
-            weight = layer.weight.to(dtype)
+            weight = layer.weight.to(dtype=dtype, memory_format=fmt)
             bias = layer.bias.to(dtype) if layer.bias is not None else None
             relu = i + 1 < len(modules) and type(modules[i + 1]) is nn.ReLU
             if relu and fused:
@@ -221,10 +231,17 @@ class _GridNet(nn.Module):
         flat, lead = self._flatten_input(x)
         return self._run(self.net, flat).float().reshape(*lead, -1)
 
-    def channels_last_(self) -> _GridNet:
-        """Store weights (and feed inputs) in ``channels_last``: ~1.3x faster fp32 convs on CPU,
-        ~1.8x in bf16 (oneDNN's native layout; ``benchmarks/bench_training.py``)."""
-        self.to(memory_format=torch.channels_last)
+    def channels_last_(self, weights: bool = True) -> _GridNet:
+        """Feed inputs (and, with ``weights``, store weights) in ``channels_last``: ~1.3x faster
+        fp32 convs on CPU, ~1.8x in bf16 (oneDNN's native layout;
+        ``benchmarks/bench_training.py``).
+
+        In bf16 the weights are cast into the input's layout at every call anyway, so
+        ``weights=False`` costs nothing there and keeps the fp32 master weights contiguous (what
+        torch.distributed's gloo backend can send).
+        """
+        if weights:
+            self.to(memory_format=torch.channels_last)
         self._channels_last = True
         return self
 

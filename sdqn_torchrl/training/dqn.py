@@ -27,7 +27,6 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 from torchrl.checkpoint import GlobalRNGState, StopOnSignal
-from torchrl.collectors import Collector
 from torchrl.data import (
     Categorical,
     LazyTensorStorage,
@@ -43,6 +42,7 @@ from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import DuelingQNet, PaperQNet
 from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
+from sdqn_torchrl.training.collectors import collector_kind, make_collector, push_weights
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
 from sdqn_torchrl.training.guided import (
     ExpertLabeller,
@@ -281,11 +281,13 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         from sdqn_torchrl.training.checkpointing import load_policy_weights
 
         load_policy_weights(algo.init_from, net)
-    if device.type == "cpu":
-        net.channels_last_()
-    # bf16 autocast of every forward pass of this net (collection, updates, evaluation); its
-    # outputs, the targets, priorities, losses and the optimizer state stay fp32
+    # bf16 forward passes of this net (collection, updates, evaluation); its outputs, the
+    # targets, priorities, losses and the optimizer state stay fp32
     precision = resolve_precision(getattr(cfg, "precision", "auto"), device)
+    if device.type == "cpu":
+        # channels_last inputs and weights; collector=distributed keeps the weights contiguous
+        # (gloo sends only contiguous tensors; in bf16 the per-call cast lays them out anyway)
+        net.channels_last_(weights=collector_kind(cfg) != "distributed")
     net.set_precision(precision)
     actor = make_qvalue_actor(net, num_actions)
     flat_actor = make_qvalue_actor(net, num_actions, multi_agent=False)
@@ -395,19 +397,22 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         # ---- stage 1: (Double) DQN
         remaining = algo.total_frames - run_state["frames"]
         if remaining > 0 and not stop.requested:
-            collector = Collector(
-                env,
+            # cfg.collector: in this process, or worker processes / nodes that collect while
+            # this loop updates (training/collectors.py); the loop below is the same for all
+            kind = collector_kind(cfg)
+            collector = make_collector(
+                cfg,
                 policy,
-                frames_per_batch=algo.frames_per_batch,
-                total_frames=-1,
+                env if kind == "single" else None,
+                # a resumed run continues on fresh jobs
+                seed=stream_seed("train", cfg.seed + run_state["updates"]),
                 init_random_frames=max(0, algo.init_random_frames - run_state["frames"])
                 if not algo.guided
                 else 0,
                 device=device,
-                exploration_type=ExplorationType.RANDOM,
-                auto_register_policy_transforms=False,
             )
-            collector.set_seed(cfg.seed + run_state["updates"])
+            if kind == "single":
+                collector.set_seed(cfg.seed + run_state["updates"])
             for batch in collector:
                 frames = batch.numel()
                 run_state["frames"] += frames
@@ -427,7 +432,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
                             buffer,
                         )
                         run_state["updates"] += 1
-                collector.update_policy_weights_()
+                push_weights(collector)  # weights and epsilon to the workers
                 run_state["wall_clock"] = time.perf_counter() - started
                 if run_state["frames"] % max(1, cfg.logger.log_every_frames) < frames:
                     stats = {

@@ -112,7 +112,10 @@ def test_dqn_adam_is_fused_on_cpu_and_steps_like_the_for_loop_adam():
     torch.manual_seed(0)
     nets = [torch.nn.Linear(4, 3) for _ in range(2)]
     nets[1].load_state_dict(nets[0].state_dict())
-    fused, plain = make_adam(nets[0].parameters(), 1e-2), make_adam(nets[1].parameters(), 1e-2, False)
+    fused, plain = (
+        make_adam(nets[0].parameters(), 1e-2),
+        make_adam(nets[1].parameters(), 1e-2, False),
+    )
     assert fused.param_groups[0]["fused"] and not plain.param_groups[0]["fused"]
     x = torch.randn(8, 4)
     for _ in range(3):
