@@ -173,6 +173,11 @@ def make_collector(
         cls = MultiSyncCollector if kind == "multi_sync" else MultiAsyncCollector
         from torchrl.weight_update import SharedMemWeightSyncScheme
 
+        # the policy's tensors reach the spawned workers through shared memory; with the
+        # default "file_descriptor" strategy, starting a worker whose policy holds the planner's
+        # tables (guided training) fails in Python 3.11's spawn ("bad value(s) in fds_to_keep")
+        if torch.multiprocessing.get_sharing_strategy() != "file_system":
+            torch.multiprocessing.set_sharing_strategy("file_system")
         return cls(
             factories,
             policy,

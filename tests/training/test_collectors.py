@@ -12,6 +12,7 @@ from sdqn_torchrl.config import TrainConfig
 from sdqn_torchrl.training.collectors import make_collector, push_weights, worker_seeds
 from sdqn_torchrl.training.dqn import build_qnet, make_qvalue_actor, train_dqn
 from sdqn_torchrl.training.env_factory import make_env, observation_channels
+from sdqn_torchrl.training.guided import ExpertLabeller
 from sdqn_torchrl.training.inference import InferencePolicy
 
 
@@ -30,14 +31,15 @@ def _free_port() -> int:
     raise RuntimeError("no free pair of loopback ports")
 
 
-def _policy(cfg, env):
+def _policy(cfg, env, *extra):
     net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, (16, 16))
     # contiguous weights: gloo sends only contiguous tensors (train_dqn does the same)
     net.channels_last_(weights=False).set_precision("bf16")
     egreedy = EGreedyModule(
         env.full_action_spec_unbatched, eps_init=1.0, eps_end=1.0, action_key=("agents", "action")
     )
-    return net, egreedy, InferencePolicy(make_qvalue_actor(net, cfg.env.num_actions), egreedy)
+    actor = make_qvalue_actor(net, cfg.env.num_actions)
+    return net, egreedy, InferencePolicy(actor, egreedy, *extra)
 
 
 def _always(net, action: int) -> None:
@@ -94,11 +96,17 @@ def test_multiprocess_collectors_follow_the_learners_weights_and_epsilon(kind, t
     cfg.env.num_envs, cfg.algo.frames_per_batch = 2, 16
     cfg.collector.name, cfg.collector.num_workers = kind, 2 if kind == "multi_sync" else 1
     env = make_env(cfg, 2, seed=0)
-    net, egreedy, policy = _policy(cfg, env)
+    # guided training: the planner's labeller is part of the policy, so it runs in the workers
+    labeller = ExpertLabeller(env.base_env.layout)
+    net, egreedy, policy = _policy(cfg, env, labeller)
     collector = make_collector(cfg, policy, seed=5)
     try:
         it = iter(collector)
-        assert next(it).numel() == 16
+        first = next(it)
+        assert first.numel() == 16
+        expected = labeller(first.exclude(("agents", "expert_action"), ("agents", "expert_moves")))
+        for key in (("agents", "expert_action"), ("agents", "expert_moves")):
+            assert torch.equal(first[key], expected[key])
         _always(net, 1)
         egreedy.eps.fill_(0.0)
         push_weights(collector)
