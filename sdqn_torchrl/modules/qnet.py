@@ -115,8 +115,7 @@ class _ConvReLU(torch.autograd.Function):
     """``relu(conv2d(x, w, b))`` in one oneDNN call; backward through the saved output.
 
     The ReLU's backward needs only its output (``grad * (y > 0)``), so nothing but ``x``, ``w``
-    and ``y`` is saved, and the forward skips the separate elementwise pass (a fifth of a bf16
-    update's time on a CPU: ``benchmarks/bench_training.py``).
+    and ``y`` is saved, and the forward skips the separate elementwise pass.
     """
 
     @staticmethod
@@ -162,8 +161,8 @@ def run_low_precision(layers: nn.Sequential, x: torch.Tensor, dtype: torch.dtype
     The lean replacement of ``torch.autocast`` for this network family (convolutions, ReLU,
     average pooling, flatten): each weight is cast once per call, the input must already be in
     ``dtype``, and on CPU each convolution + ReLU pair is one oneDNN call with a fused ReLU
-    (with a hand-written backward when gradients are needed). Measured on the paper network at
-    batch 64, 1 thread, bf16 on AMX: a forward pass 5.0 ms with autocast, 2.9 ms here.
+    (with a hand-written backward when gradients are needed). Same outputs and gradients as
+    autocast, less time (``benchmarks/bench_update_variants.py``).
     Weights and their gradients stay in their own (fp32) dtype: the cast is differentiable.
     """
     modules = list(layers)
