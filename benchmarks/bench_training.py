@@ -295,7 +295,8 @@ def collector_main(args: Any, argv: list[str]) -> None:
         f"preset for {args.loop_batches} timed batches after {args.loop_warmup} untimed ones; "
         "every batch gets the preset's updates, so updates per frame are equal across kinds. "
         "Rates are wall clock (the point of worker processes is parallel cores); CPU: the "
-        "learner's process / the workers' (children, after shutdown). x = frames/s over "
+        "learner's process in the timed window / the workers' whole lives incl. start-up "
+        "(children, counted at shutdown). x = frames/s over "
         "`single` in the same round; kinds alternate in "
         f"{args.rounds} rounds.",
         "",
