@@ -18,7 +18,10 @@ algo:
   bc_updates_per_round: 100
   bc_batch_size: 64
 eval:
-  jobs: 5  # validation jobs (eval.validation_seed): eval.csv, keep-best, stopping BC
+  # validation jobs (eval.validation_seed): eval.csv, keep-best, stopping BC. 20, not 5: BC
+  # hands over at the first evaluation that finishes every one, and a policy that finishes
+  # 90% of jobs passes 5 of them 59% of the time, 20 of them 12% (batched: ~same CPU)
+  jobs: 20
   test_jobs: 10  # test jobs (eval.test_seed): sdqn-eval / the pipeline's reported numbers
   every_frames: 20000
   max_steps: 8000
