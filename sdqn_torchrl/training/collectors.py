@@ -183,8 +183,9 @@ def make_collector(
             policy,
             device=device,
             # workers keep a private copy of the weights and take new ones only when the
-            # learner pushes them (after each update round), never a half-written step
-            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+            # learner pushes them (after each update round), never a half-written step; the
+            # push does not wait for the worker's acknowledgment (the next push does)
+            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True, sync=False)},
             init_random_frames=init_random_frames or None,
             num_sub_threads=threads,
             # the learner keeps its own thread setting (torchrl would otherwise change it)
