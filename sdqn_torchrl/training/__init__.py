@@ -8,6 +8,7 @@ from sdqn_torchrl.training.checkpointing import (
     load_policy_weights,
     resolve_resume,
 )
+from sdqn_torchrl.training.collectors import COLLECTORS, make_collector, push_weights
 from sdqn_torchrl.training.distill import bias_free_copy, distill
 from sdqn_torchrl.training.dqn import (
     ExpertLabeller,
@@ -24,6 +25,7 @@ from sdqn_torchrl.training.policy_gradient import train_policy_gradient
 from sdqn_torchrl.training.precision import resolve_precision
 
 __all__ = [
+    "COLLECTORS",
     "CheckpointMismatchError",
     "ExpertLabeller",
     "InferencePolicy",
@@ -34,10 +36,12 @@ __all__ = [
     "check_architecture",
     "distill",
     "load_policy_weights",
+    "make_collector",
     "make_env",
     "make_qvalue_actor",
     "margin_loss",
     "observation_channels",
+    "push_weights",
     "resolve_precision",
     "resolve_resume",
     "train_dqn",

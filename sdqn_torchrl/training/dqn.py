@@ -1,7 +1,8 @@
 """Double DQN with prioritized replay and a target network on TorchRL (the paper's first stage).
 
 The whole loop is :func:`train_dqn`, readable top to bottom: build env and networks, collect with
-a :class:`~torchrl.collectors.Collector`, store every AGV's transition as a sample in a
+the torchrl collector of ``cfg.collector`` (:mod:`~sdqn_torchrl.training.collectors`: a
+``Collector`` in this process by default, or worker processes / nodes), store every AGV's transition as a sample in a
 :class:`~torchrl.data.TensorDictPrioritizedReplayBuffer`, optimise :class:`~torchrl.objectives.DQNLoss`
 (``double_dqn=True, delay_value=True``), update priorities and the target network, evaluate the
 greedy policy on fresh jobs, log, checkpoint.
