@@ -3,17 +3,18 @@
 Builds the objects ``train_dqn`` builds for each ``paper_*`` preset (Hydra's composed config:
 ``make_env`` with CL, shaping and bool planes; ``PaperQNet`` in channels_last; ``QValueActor`` +
 ``EGreedyModule``; torchrl ``Collector``; ``TensorDictPrioritizedReplayBuffer``;
-``DQNLoss(double_dqn=True)`` + ``HardUpdate`` + Adam) twice:
+``DQNLoss(double_dqn=True)`` + ``HardUpdate`` + Adam) three times:
 
-* **fp32**: ``precision=fp32``, the collection policy a plain ``TensorDictSequential`` (the
-  collector's ``no_grad``): the training path before the precision switch;
-* **fast**: ``precision=auto`` resolved on this machine (bf16 autocast on a CPU with AMX /
-  AVX-512-BF16), the policy an :class:`~sdqn_torchrl.training.InferencePolicy`: what
-  ``train_dqn`` runs by default now.
+* **before**: the training path before issue 15: fp32, contiguous (NCHW) weights and inputs,
+  for-loop Adam, the collection policy a plain ``TensorDictSequential`` (the collector's
+  ``no_grad``);
+* **fp32**: today's code with ``precision=fp32``: channels_last, fused Adam, ``no_grad`` policy;
+* **fast**: ``precision=auto`` resolved on this machine (bf16 on a CPU with AMX /
+  AVX-512-BF16: weights cast per call, oneDNN conv+ReLU fusion), the policy an
+  :class:`~sdqn_torchrl.training.InferencePolicy`: what ``train_dqn`` runs by default now.
 
-Both use channels_last (see the layout table: it helps both, bf16 most) and the same env code.
-It times the two halves of the loop, alternating fp32 and fast in ``--rounds`` rounds so that
-both see the same machine load:
+The same env code for all. It times the two halves of the loop, alternating the paths in
+``--rounds`` rounds so that all see the same machine load:
 
 * collection: ``Collector`` batches of ``frames_per_batch`` frames (env step + transforms +
   epsilon-greedy forward + the per-AGV sample flattening + ``buffer.extend``), frames/s;
@@ -26,6 +27,10 @@ The training loop's rate follows: with ``u`` updates per ``F``-frame batch,
 both reported: on a shared machine CPU time is what the run would take on a core of its own
 (with one thread). A per-stage breakdown of one update at the preset's batch size says where the
 time goes. Writes ``results/bench_training.md``.
+
+``--collector single multi_async ...`` measures instead the training loop itself per collector
+kind (issue 18; ``train_loop_rate``): wall-clock frames/s and updates/s of ``train_dqn``'s DQN
+loop (no evaluation) with the same updates per frame, into ``--out-collectors``.
 
 Run: ``python benchmarks/bench_training.py`` (``--quick`` for a smoke run, ``--help``).
 """
