@@ -60,7 +60,8 @@ class Bench:
         opt.step()
 
     def three_passes(self, net, target, opt, fnet=None, ftarget=None):
-        fnet, ftarget = fnet or net, ftarget or target
+        fnet = net if fnet is None else fnet
+        ftarget = target if ftarget is None else ftarget
         q = fnet(self.x)
         with torch.no_grad():
             qn, qt = fnet(self.xn), ftarget(self.xn)
