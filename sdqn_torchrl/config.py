@@ -28,6 +28,7 @@ __all__ = [
     "RolloutConfig",
     "TrainConfig",
     "ReportConfig",
+    "ArchiveConfig",
     "register_configs",
 ]
 
@@ -339,6 +340,22 @@ class ReportConfig:
     paper: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class ArchiveConfig:
+    """``sdqn-archive``: copy named artefacts of a run into a results folder (``conf/archive.yaml``).
+
+    ``source``: the run directory; ``out``: the results folder; ``files``: paths relative to
+    ``source``, archived under the same relative path with SHA-256 and provenance in
+    ``out/ARCHIVE.json`` (:func:`sdqn_torchrl.provenance.archive_files`). ``overwrite``: replace
+    a file of ``out`` whose bytes differ.
+    """
+
+    source: str | None = None
+    out: str | None = None
+    files: list[str] = field(default_factory=list)
+    overwrite: bool = False
+
+
 def register_configs() -> None:
     """Register the schemas in Hydra's ConfigStore (idempotent)."""
     from hydra.core.config_store import ConfigStore
@@ -346,3 +363,4 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=TrainConfig)
     cs.store(name="base_report", node=ReportConfig)
+    cs.store(name="base_archive", node=ArchiveConfig)

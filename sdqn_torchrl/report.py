@@ -32,7 +32,8 @@ __all__ = [
 ]
 
 NOT_RUN = "not run"
-_CONVERSION_FILES = ("conversion_full.csv", "conversion.csv")
+# preference order; conversion_table2_multi.csv: the protocol's Table II sweep (results/protocol_1agv)
+_CONVERSION_FILES = ("conversion_full.csv", "conversion.csv", "conversion_table2_multi.csv")
 
 
 # ------------------------------------------------------------------ readers
@@ -89,7 +90,8 @@ def _conversion_file(run: Path) -> Path | None:
 
 def read_conversion(run: Path, timesteps: int = 4, spike_mode: str = "multi") -> dict:
     """``{"scale": {(network, k): cr}, "timesteps": {network: [(T, cr), ...]}, "file": path}``
-    from a run's conversion CSV (``conversion_full.csv`` preferred, else ``conversion.csv``)."""
+    from a run's conversion CSV (``conversion_full.csv`` preferred, then ``conversion.csv``, then
+    ``conversion_table2_multi.csv``)."""
     path = _conversion_file(run)
     if path is None:
         return {}
@@ -109,7 +111,8 @@ def read_conversion(run: Path, timesteps: int = 4, spike_mode: str = "multi") ->
 
 def read_evaluations(run: Path) -> list[dict]:
     """Job-metric rows of a run: ``shields.json`` (policy x shield, written by
-    ``benchmarks/fleet_eval.py``) and ``evaluation.json`` (``sdqn-eval``)."""
+    ``benchmarks/fleet_eval.py``) and ``evaluation.json`` / ``evaluation_*.json`` (``sdqn-eval``,
+    with ``eval.output_suffix``)."""
     rows: list[dict] = []
     shields = run / "shields.json"
     if shields.is_file():
@@ -117,8 +120,10 @@ def read_evaluations(run: Path) -> list[dict]:
         for policy, by_shield in data.get("results", {}).items():
             for shield, m in by_shield.items():
                 rows.append({"policy": policy, "shield": shield, **m, "file": str(shields)})
-    ev = run / "evaluation.json"
-    if ev.is_file():
+    # evaluation_<suffix>.json: sdqn-eval eval.output_suffix=_<suffix> (one per policy / filter)
+    for ev in [run / "evaluation.json", *sorted(run.glob("evaluation_*.json"))]:
+        if not ev.is_file():
+            continue
         for policy, m in json.loads(ev.read_text()).items():
             shield = (
                 m.get("safety_fallback", "stay") if m.get("safety_filter") else "none"

@@ -3,6 +3,7 @@
 # Schema: sdqn_torchrl/config.py (ReportConfig). Paths are relative to the repository root.
 defaults:
   - /base_report
+  - override /hydra/job_logging: stdout  # no report.log in the current directory
   - _self_
 
 out_dir: results/paper
@@ -11,25 +12,25 @@ scales: [1.0, 3.0, 5.0, 7.0]
 
 # fleet size -> run directory (null: not run)
 fleet_runs:
-  "1": results/snn_1agv_v8
+  "1": results/protocol_1agv  # student 7 re-measured under the evaluation protocol
   "2": results/fleet_2agv
   "4": results/fleet_4agv
   "8": results/fleet_8agv
 
 # the CL figure: unguided DDQN runs (eval.csv of each)
 cl_runs:
-  - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv_eval.csv}
+  - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv/eval.csv}
   - {agvs: 1, cl: 1, eval_csv: null}
-  - {agvs: 2, cl: 40, eval_csv: results/training/multi_agv/paper_2agv_eval.csv}
+  - {agvs: 2, cl: 40, eval_csv: results/training/multi_agv/paper_2agv/eval.csv}
   - {agvs: 2, cl: 1, eval_csv: null}
-  - {agvs: 4, cl: 40, eval_csv: results/training/multi_agv/paper_4agv_eval.csv}
+  - {agvs: 4, cl: 40, eval_csv: results/training/multi_agv/paper_4agv/eval.csv}
   - {agvs: 4, cl: 1, eval_csv: null}
-  - {agvs: 8, cl: 40, eval_csv: results/training/multi_agv/paper_8agv_eval.csv}
+  - {agvs: 8, cl: 40, eval_csv: results/training/multi_agv/paper_8agv/eval.csv}
   - {agvs: 8, cl: 1, eval_csv: null}
 
 # the algorithm comparison (the paper: 1 AGV, CL=10)
 algorithm_runs:
-  DDQN: {cl: 40, eval_csv: results/training/paper_1agv_eval.csv}
+  DDQN: {cl: 40, eval_csv: results/training/paper_1agv/eval.csv}
   Dueling DQN: {cl: 10, eval_csv: null}
   PPO: {cl: 40, eval_csv: results/training/ppo_1agv/eval.csv}
   A2C: {cl: 10, eval_csv: null}

@@ -1,0 +1,28 @@
+# Every file of results/ that no deeper MANIFEST.yaml covers, with the command that wrote it.
+# Convention and checker: sdqn_torchrl/provenance.py, tests/test_results_manifest.py.
+# Archived files (kill_loop.md, kill_loop_attempt1.log) are recorded in ARCHIVE.json.
+docs:
+  - HISTORY.md      # pre-protocol tables moved out of the README, with the commits that held removed files
+  - quickstart.md   # the measured quickstart run (its files: quickstart/, archived)
+  - soak.md         # assembled by hand from the soak runs' own outputs, archived in soak/
+scripts:
+  - fleet_stages.sh
+  - fleet_stages_short.sh
+commands:
+  - run: python benchmarks/bench_env.py
+    writes: [bench_env.md]
+  - run: python benchmarks/bench_transforms.py
+    writes: [bench_transforms.md]
+  - run: python benchmarks/bench_planner.py
+    writes: [bench_planner.md]
+  - run: OMP_NUM_THREADS=1 python benchmarks/bench_training.py --agvs 1 8 2 4 --collect-batches 10 --updates 10 --rounds 2
+    writes: [bench_training.md]
+  - run: python benchmarks/planner_job.py
+    writes: [planner_job.md, planner_job.csv]
+  - run: python benchmarks/planner_job.py --planners pibt token_passing --rows grid64:128 --out results/planner_job_grid64.md
+    writes: [planner_job_grid64.md, planner_job_grid64.csv]
+  - run: python benchmarks/pibt_jobs.py --grid
+    writes: [pibt_jobs.md]
+  - run: python benchmarks/bench_snn_latency.py
+    writes: [snn_latency.md]
+    note: an earlier version of the script (untrained network, synthetic planes), 2026-12-13
