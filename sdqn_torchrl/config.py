@@ -347,13 +347,15 @@ class ArchiveConfig:
     ``source``: the run directory; ``out``: the results folder; ``files``: paths relative to
     ``source``, archived under the same relative path with SHA-256 and provenance in
     ``out/ARCHIVE.json`` (:func:`sdqn_torchrl.provenance.archive_files`). ``overwrite``: replace
-    a file of ``out`` whose bytes differ.
+    a file of ``out`` whose bytes differ. ``forget``: names whose records to drop from
+    ``out/ARCHIVE.json`` (the files stay), once a command rewrites them in place.
     """
 
     source: str | None = None
     out: str | None = None
     files: list[str] = field(default_factory=list)
     overwrite: bool = False
+    forget: list[str] = field(default_factory=list)
 
 
 def register_configs() -> None:

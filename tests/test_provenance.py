@@ -16,6 +16,7 @@ from sdqn_torchrl.provenance import (
     check_doc_links,
     check_results,
     command_outputs,
+    forget_archived,
     verify_archive,
 )
 
@@ -98,6 +99,20 @@ def test_verify_archive_detects_an_edit(tmp_path):
     archive_files(run, out, ["eval.csv"])
     (out / "eval.csv").write_text("frames,completion_degree\n128,1.0\n")  # a hand edit
     assert "edited after archiving" in " ".join(verify_archive(out))
+
+
+def test_forget_archived_drops_records_not_files(tmp_path):
+    run = _run_dir(tmp_path)
+    out = tmp_path / "out"
+    archive_files(run, out, ["eval.csv", "config.json"])
+    record = forget_archived(out, ["eval.csv"])
+    assert set(record["files"]) == {"config.json"} and (out / "eval.csv").is_file()
+    with pytest.raises(ValueError, match="not recorded"):
+        forget_archived(out, ["eval.csv"])
+    forget_archived(out, ["config.json"])
+    assert not (out / ARCHIVE_NAME).exists()
+    with pytest.raises(FileNotFoundError, match="nothing was archived"):
+        forget_archived(out, ["config.json"])
 
 
 def test_archive_app_writes_and_fails_cleanly(tmp_path):

@@ -11,6 +11,7 @@ Examples::
     sdqn-archive source=runs/guided_8agv_rich out=results/fleet_8agv/train_9planes \\
         files=[eval.csv,learning_curve.png,config.json]
     sdqn-archive source=/tmp/qs/run out=results/quickstart files=[eval.csv,export/speck_report.md]
+    sdqn-archive out=results/protocol_1agv forget=[snn.json]   # now written in place by sdqn-convert
 """
 
 from __future__ import annotations
@@ -34,8 +35,16 @@ def _command_line() -> str:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="archive")
 @user_errors("sdqn-archive")
 def main(cfg: DictConfig) -> None:
-    from sdqn_torchrl.provenance import ARCHIVE_NAME, archive_files
+    from sdqn_torchrl.provenance import ARCHIVE_NAME, archive_files, forget_archived
 
+    if cfg.forget:
+        if not cfg.out or cfg.files:
+            raise ValueError("forget=[...] takes out=<results folder> and no files=")
+        forget_archived(cfg.out, [str(f) for f in cfg.forget])
+        print(
+            f"{Path(cfg.out) / ARCHIVE_NAME}: no longer records {', '.join(map(str, cfg.forget))}"
+        )
+        return
     if not cfg.source or not cfg.out:
         raise ValueError(
             "source=<run directory> and out=<results folder> are required, e.g. "

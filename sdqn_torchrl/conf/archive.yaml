@@ -11,6 +11,7 @@ source: null
 out: null
 files: []
 overwrite: false
+forget: []
 
 hydra:
   run:
