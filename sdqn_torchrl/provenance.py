@@ -466,16 +466,15 @@ def _command_outputs(command: str, root: Path) -> tuple[list[str] | None, str | 
         return [f"{stem}.png", f"{stem}.md"], None
     if prog == "sdqn-archive":
         return None, "sdqn-archive records its files in ARCHIVE.json: no manifest entry needed"
-    stages_script = PurePosixPath(prog).name
-    if stages_script in ("fleet_stages.sh", "fleet_stages_short.sh"):
+    if fnmatch.fnmatch(PurePosixPath(prog).name, "fleet_stages*.sh"):
+        # results/fleet_stages*.sh <agvs> <run dir> <test seed> [overrides]: the stage apps
+        # (distill, convert, eval behind the shields, export) on <run dir>
         if not (root / prog).is_file():
             return None, f"{prog} is not in the repository"
         if len(args) < 3:
             return None, f"{prog} <agvs> <run dir> <test seed> [overrides]"
         names = [*_DISTILL_OUTPUTS, *_convert_outputs(""), "shields.json", "shields.md"]
-        if stages_script == "fleet_stages.sh":
-            names += list(_EXPORT_OUTPUTS)
-        return _under(args[1], names, root), None
+        return _under(args[1], [*names, *_EXPORT_OUTPUTS], root), None
     if "/" in prog and not (root / prog).is_file():
         return None, f"{prog} is not in the repository"
     return None, None

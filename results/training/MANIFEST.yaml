@@ -26,7 +26,9 @@ commands:
     copied_from: a run directory outside the repository (gone)
   - run: sdqn-compare /work/runs/paper_1agv_s0 --out results/training/paper_1agv_curves
     writes: [paper_1agv_curves.png, paper_1agv_curves.md]
-    note: written in place from the (now gone) run directory, whose logs/ also held the training curves
+    note: >-
+      written in place from the (now gone) run directory (its path as in profile.md), whose logs/
+      also held the training curves
   - run: sdqn-compare <cl1> <cl40> <stall> --labels "CL=1" "CL=40" "CL=40 + stall.steps=100" --max-frames 601000 --out results/training/cl_effect_1agv
     writes: [cl_effect_1agv.png, cl_effect_1agv.md]
     note: the three run directories (README) are gone; the command wrote these files in place
