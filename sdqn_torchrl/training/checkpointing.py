@@ -28,12 +28,14 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from torchrl.checkpoint import Checkpoint, resolve_checkpoint_path
+from torchrl.checkpoint import Checkpoint, DumpLoadCheckpointAdapter, resolve_checkpoint_path
+from torchrl.data import ReplayBuffer
 
 from sdqn_torchrl._io import atomic_write_json, fsync_dir, fsync_tree, tree_digest, verify_tree
 
 __all__ = [
     "CheckpointMismatchError",
+    "EmptyAwareReplayBufferAdapter",
     "INTEGRITY_FILE",
     "VerifiedCheckpoint",
     "verify_checkpoint",
@@ -58,6 +60,42 @@ class CheckpointMismatchError(RuntimeError):
     """A checkpoint that cannot be loaded into this run; the message says what differs."""
 
 
+class EmptyAwareReplayBufferAdapter(DumpLoadCheckpointAdapter):
+    """torchrl's ``dump``/``load`` of a replay buffer, which also saves an empty one.
+
+    torchrl's storage checkpointer refuses a storage that was never written to ("Cannot save a
+    non-initialized storage"): the DQN replay buffer of a guided run with ``save_buffer=true``
+    is still empty while behaviour cloning runs, so each of its checkpoints failed. An empty
+    buffer is written as a marker file and restored by emptying the live buffer; a non-empty
+    one is torchrl's own format (same adapter id, so older checkpoints still load).
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
+    >>> d = Path(tempfile.mkdtemp())
+    >>> rb = ReplayBuffer(storage=LazyTensorStorage(4))
+    >>> path = VerifiedCheckpoint(buffer=rb).save(d / "checkpoint-000000000001")
+    >>> (path / "components" / "0000-buffer" / EmptyAwareReplayBufferAdapter.EMPTY).is_file()
+    True
+    """
+
+    #: marker file of an empty buffer
+    EMPTY = "sdqn_empty_buffer.json"
+
+    def save(self, component: Any, path: Path, *, args, kwargs) -> Any:  # noqa: D102
+        if len(component) == 0:
+            path.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(path / self.EMPTY, {"len": 0})
+            return None
+        return super().save(component, path, args=args, kwargs=kwargs)
+
+    def load(self, component: Any, path: Path, **kwargs: Any) -> Any:  # noqa: D102
+        if (path / self.EMPTY).is_file():
+            component.empty()
+            return None
+        return super().load(component, path, **kwargs)
+
+
 class VerifiedCheckpoint(Checkpoint):
     """A :class:`~torchrl.checkpoint.Checkpoint` whose saves carry sizes and checksums.
 
@@ -69,6 +107,10 @@ class VerifiedCheckpoint(Checkpoint):
     """
 
     _saves = 0
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.register_adapter(ReplayBuffer, EmptyAwareReplayBufferAdapter())
 
     def save(self, path: str | Path, **kwargs: Any) -> Path:  # noqa: D102 (see class)
         if kwargs.get("format", self.format) != "directory":

@@ -114,3 +114,39 @@ def test_a_fresh_start_in_a_killed_runs_directory_removes_its_temporaries(tmp_pa
     # resuming that directory before any checkpoint exists says what to do
     with pytest.raises(CheckpointMismatchError, match="before its first checkpoint"):
         resolve_resume(tmp_path)
+
+
+def _buffer(prioritized: bool):
+    from torchrl.data import (
+        LazyTensorStorage,
+        TensorDictPrioritizedReplayBuffer,
+        TensorDictReplayBuffer,
+    )
+
+    storage = LazyTensorStorage(32)
+    if prioritized:
+        return TensorDictPrioritizedReplayBuffer(
+            alpha=0.6, beta=0.4, storage=storage, batch_size=4, priority_key="td_error"
+        )
+    return TensorDictReplayBuffer(storage=storage, batch_size=4)
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_an_empty_replay_buffer_is_saved_and_restored_empty(tmp_path, prioritized):
+    """An empty buffer (e.g. the DQN buffer while behaviour cloning runs) checkpoints."""
+    from tensordict import TensorDict
+
+    def data(n):
+        extra = {"td_error": torch.ones(n)} if prioritized else {}
+        return TensorDict({"x": torch.arange(float(n)), **extra}, [n])
+
+    empty, full = _buffer(prioritized), _buffer(prioritized)
+    full.extend(data(8))
+    path = VerifiedCheckpoint(empty=empty, full=full).save(tmp_path / "checkpoint-000000000001")
+    assert verify_checkpoint(path) == []
+    # loading into buffers that hold other data: the empty one comes back empty
+    empty2, full2 = _buffer(prioritized), _buffer(prioritized)
+    empty2.extend(data(3))
+    VerifiedCheckpoint(empty=empty2, full=full2).load(path)
+    assert len(empty2) == 0
+    assert len(full2) == 8 and torch.equal(full2[:]["x"].sort().values, torch.arange(8.0))

@@ -264,3 +264,21 @@ def test_resume_during_behaviour_cloning_restores_its_state(tmp_path, tiny):
     whole = train_dqn(config(resume=tmp_path), tmp_path)
     assert whole["bc_updates"] == 4 and not whole["interrupted"]
     assert whole["frames"] == json.loads((tmp_path / "summary.json").read_text())["frames"]
+
+
+def test_checkpoint_during_behaviour_cloning_with_save_buffer(tmp_path, tiny):
+    """save_buffer=true: the DQN replay buffer is still empty while behaviour cloning runs."""
+    import signal
+
+    def config(resume=None):
+        cfg = tiny(guided=True, demo_frames=64, bc_updates=4, bc_updates_per_round=2)
+        cfg.encoder.pod_map = True
+        cfg.eval.every_frames = 64
+        cfg.save_buffer = True
+        cfg.resume = None if resume is None else str(resume)
+        return cfg
+
+    part = train_dqn(config(), tmp_path, on_eval=lambda row: signal.raise_signal(signal.SIGINT))
+    assert part["interrupted"] and part["bc_updates"] == 2
+    whole = train_dqn(config(resume=tmp_path), tmp_path)
+    assert whole["bc_updates"] == 4 and not whole["interrupted"]
