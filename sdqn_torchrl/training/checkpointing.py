@@ -28,7 +28,12 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from torchrl.checkpoint import Checkpoint, DumpLoadCheckpointAdapter, resolve_checkpoint_path
+from torchrl.checkpoint import (
+    Checkpoint,
+    DumpLoadCheckpointAdapter,
+    RunCheckpointer,
+    resolve_checkpoint_path,
+)
 from torchrl.data import ReplayBuffer
 
 from sdqn_torchrl._io import atomic_write_json, fsync_dir, fsync_tree, tree_digest, verify_tree
@@ -36,6 +41,7 @@ from sdqn_torchrl._io import atomic_write_json, fsync_dir, fsync_tree, tree_dige
 __all__ = [
     "CheckpointMismatchError",
     "EmptyAwareReplayBufferAdapter",
+    "FinalStateRunCheckpointer",
     "INTEGRITY_FILE",
     "VerifiedCheckpoint",
     "verify_checkpoint",
@@ -181,7 +187,20 @@ def _rotated(directory: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
+def _restore_backups(directory: Path) -> None:
+    # A save that replaces a checkpoint of the same step (the final save after the final
+    # evaluation) moves the old one to ``.checkpoint-<step>.backup-*`` before renaming the new
+    # one in: killed in between, the backup is the only copy of that step. Put it back if it
+    # is complete (its bytes are not touched: a rename).
+    for backup in sorted(directory.glob(".checkpoint-*.backup-*")):
+        original = directory / backup.name[1:].split(".backup-")[0]
+        if not original.exists() and not verify_checkpoint(backup):
+            os.replace(backup, original)
+            log.warning("restored %s from the backup of an interrupted save", original.name)
+
+
 def _clean_partial_saves(directory: Path) -> None:
+    _restore_backups(directory)
     # hidden temporaries of saves that were killed (ours and torchrl's staging folders)
     for child in directory.glob(".checkpoint-*"):
         if any(tag in child.name for tag in (".partial-", ".stage-", ".backup-", ".delete-")):
@@ -194,7 +213,9 @@ def resolve_resume(path: str | Path, quarantine: bool = False) -> Path:
     A rotation folder's checkpoints are verified newest first (:func:`verify_checkpoint`); a
     damaged one is reported with a warning and skipped (moved aside to
     ``corrupt-checkpoint-<step>``, its bytes untouched, when ``quarantine``), so a run resumes
-    from the last checkpoint that was written completely. An explicitly named checkpoint that
+    from the last checkpoint that was written completely. With ``quarantine`` a complete
+    checkpoint that an interrupted same-step save left only as its hidden backup is renamed
+    back into place first. An explicitly named checkpoint that
     fails verification raises.
     """
     path = Path(path)
@@ -203,6 +224,8 @@ def resolve_resume(path: str | Path, quarantine: bool = False) -> Path:
     if (path / "checkpoints").is_dir():
         path = path / "checkpoints"
     if path.is_dir() and not (path / "manifest.json").exists():
+        if quarantine:
+            _restore_backups(path)
         rotated = _rotated(path)
         skipped = []
         for _step, candidate in reversed(rotated):
@@ -306,8 +329,6 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
     Resolves ``cfg.resume`` (run directory, ``checkpoints/`` or one checkpoint), refuses a
     checkpoint of another architecture, restores every component and writes ``config.json``.
     """
-    from torchrl.checkpoint import RunCheckpointer
-
     resume_path = resolve_resume(cfg.resume, quarantine=True) if cfg.resume else None
     # temporaries of a killed save, whether this run resumes or starts again in the same place
     rotation_dir = resume_path.parent if resume_path is not None else Path(run_dir) / "checkpoints"
@@ -315,13 +336,124 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
         _clean_partial_saves(rotation_dir)
     if resume_path is not None:
         check_architecture(resume_path, architecture)
-    checkpointer = RunCheckpointer(
+    checkpointer = FinalStateRunCheckpointer(
         checkpoint,
         directory=Path(run_dir) / "checkpoints",
         interval=cfg.checkpoint_every_frames,
         resume_path=resume_path,
+        log_dir=Path(run_dir) / "logs",
     )
-    checkpointer.restore()
+    if checkpointer.restore():
+        run_state = checkpoint.components.get("run_state")
+        if isinstance(run_state, dict) and "eval_rows" in run_state:
+            # eval.csv is the restored run's rows: rows evaluated after that checkpoint
+            # belong to a trajectory that is being redone (they come back when evaluated
+            # again), and must not survive when the resumed run evaluates nothing more
+            from sdqn_torchrl.training.dqn import _write_eval
+
+            _write_eval(Path(run_dir), run_state["eval_rows"])
     config = checkpoint.components.get("config", {})
     atomic_write_json(Path(run_dir) / "config.json", config, default=str)
     return checkpointer
+
+
+class FinalStateRunCheckpointer(RunCheckpointer):
+    """torchrl's :class:`~torchrl.checkpoint.RunCheckpointer`, whose final save is never lost.
+
+    ``save(step, force=True)`` is skipped by torchrl when a checkpoint of that exact step was
+    written already. A run's last rotated save and its end often fall on the same step, and the
+    final evaluation comes between them: that row (and ``policy_best``'s record of it) was in
+    ``eval.csv`` but not in any checkpoint, so a resume of the finished run (a requeued job, or
+    one extended with a larger ``algo.total_frames``) lost it. Here a forced save at the same
+    step rewrites that checkpoint when the run state changed since it was written (the
+    wall-clock counter alone does not count).
+
+    With ``log_dir``, each save also records in ``run_state`` the number of lines of every
+    csv file below it (torchrl's ``CSVLogger`` appends one line per scalar and flushes), and
+    ``restore`` cuts each file back to that length: scalars logged after the checkpoint are
+    logged again by the resumed run, not twice.
+
+    >>> import tempfile, torch
+    >>> from pathlib import Path
+    >>> d = Path(tempfile.mkdtemp())
+    >>> state = {"frames": 8, "eval_rows": []}
+    >>> run = FinalStateRunCheckpointer(
+    ...     VerifiedCheckpoint(run_state=state), directory=d, interval=8
+    ... )
+    >>> run.save(8) is not None  # the scheduled save
+    True
+    >>> state["eval_rows"].append({"frames": 8})  # the final evaluation
+    >>> run.save(8, force=True) is not None  # torchrl's own would skip this one
+    True
+    """
+
+    _IGNORED = ("wall_clock",)
+    #: ``run_state`` key: lines of each csv logger file (under ``log_dir``) at save time
+    LOG_LINES = "log_lines"
+
+    def __init__(self, *args: Any, log_dir: str | Path | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.log_dir = None if log_dir is None else Path(log_dir)
+        self._saved_state: str | None = None
+
+    def _state(self) -> dict | None:
+        state = self.checkpoint.components.get("run_state")
+        return state if isinstance(state, dict) else None
+
+    def _record_log_lines(self) -> None:
+        # torchrl's csv logger appends (and flushes) one line per scalar: a resume cuts each
+        # file back to its length at the checkpoint, so nothing is logged twice
+        state = self._state()
+        if state is None or self.log_dir is None or not self.log_dir.is_dir():
+            return
+        state[self.LOG_LINES] = {
+            str(f.relative_to(self.log_dir)): f.read_bytes().count(b"\n")
+            for f in sorted(self.log_dir.rglob("*.csv"))
+        }
+
+    def _trim_logs(self) -> None:
+        from sdqn_torchrl._io import atomic_write_bytes
+
+        state = self._state()
+        lines = None if state is None else state.get(self.LOG_LINES)
+        if lines is None or self.log_dir is None or not self.log_dir.is_dir():
+            return
+        for f in sorted(self.log_dir.rglob("*.csv")):
+            keep = int(lines.get(str(f.relative_to(self.log_dir)), 0))
+            data = f.read_bytes()
+            if data.count(b"\n") > keep:
+                kept = b"".join(data.splitlines(keepends=True)[:keep])
+                atomic_write_bytes(f, kept)
+
+    def _fingerprint(self) -> str | None:
+        import json
+
+        state = self._state()
+        if state is None:
+            return None
+        kept = {k: v for k, v in state.items() if k not in self._IGNORED}
+        return json.dumps(kept, sort_keys=True, default=str)
+
+    def restore(self, *, map_location: Any = None) -> bool:  # noqa: D102
+        restored = super().restore(map_location=map_location)
+        if restored:
+            self._trim_logs()
+            self._saved_state = self._fingerprint()
+        return restored
+
+    def save(self, step: int, *, force: bool = False) -> Path | None:  # noqa: D102
+        if self.rotation is None:
+            return None
+        if not force and step - self._last_step < self.interval:
+            return None
+        self._record_log_lines()
+        if force and step == self._last_step and self._fingerprint() == self._saved_state:
+            return None  # nothing happened since this step's checkpoint
+        last, self._last_step = self._last_step, -(10**18)  # torchrl's check lets it through
+        try:
+            path = super().save(step, force=True)
+        except BaseException:
+            self._last_step = last
+            raise
+        self._saved_state = self._fingerprint()
+        return path

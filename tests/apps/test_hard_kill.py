@@ -1,7 +1,8 @@
 """``kill -9`` of ``sdqn-train`` (between checkpoints and in the middle of writing one), resume.
 
 The run must continue from the last *complete* checkpoint and end with the same evaluation
-schedule as an uninterrupted run: ``eval.csv`` has no duplicated and no missing rows. A damaged
+schedule as an uninterrupted run: ``eval.csv`` and the csv logger's scalars have no duplicated
+and no missing rows. A damaged
 checkpoint is reported and skipped; loading never changes a checkpoint's bytes.
 
 ``benchmarks/kill_loop.py`` runs :func:`kill_and_resume` many times in a row (random kill times).
@@ -37,7 +38,9 @@ DQN = [
     "eval.every_frames=128",
     "checkpoint_every_frames=128",
     "progress=false",
-    "logger=none",
+    # the csv logger appends: a resume must not log the rows after its checkpoint twice
+    "logger=csv",
+    "logger.log_every_frames=128",
     "threads=1",
 ]
 #: behaviour cloning (guided): 6 rounds of 64 frames, an evaluation and a checkpoint every 2
@@ -74,9 +77,21 @@ def eval_frames(run_dir: Path) -> list[int]:
         return [int(row["frames"]) for row in csv.DictReader(f)]
 
 
+def logged_steps(run_dir: Path) -> dict[str, list[int]]:
+    """The steps of every scalar the csv logger wrote, per file."""
+    return {
+        str(p.relative_to(run_dir / "logs")): [
+            int(line.split(",")[0]) for line in p.read_text().split()
+        ]
+        for p in sorted((run_dir / "logs").rglob("*.csv"))
+    }
+
+
 def reference_frames(scenario: str, workdir: Path) -> list[int]:
-    """The evaluation schedule of an uninterrupted run."""
+    """The evaluation schedule of an uninterrupted run (run once per ``workdir``)."""
     workdir.mkdir(parents=True, exist_ok=True)
+    if (workdir / "reference" / "summary.json").is_file():
+        return eval_frames(workdir / "reference")
     out = _run([*SCENARIOS[scenario], f"hydra.run.dir={workdir}/reference"], workdir)
     assert out.returncode == 0, out.stderr[-3000:]
     return eval_frames(workdir / "reference")
@@ -119,6 +134,8 @@ def kill_and_resume(
     frames = eval_frames(run_dir)
     assert len(frames) == len(set(frames)), f"{how}: duplicated eval rows {frames}"
     assert frames == expected, f"{how}: eval rows {frames}, uninterrupted run {expected}"
+    logged, reference = logged_steps(run_dir), logged_steps(workdir / "reference")
+    assert logged == reference, f"{how}: logged steps {logged}, uninterrupted run {reference}"
     assert (run_dir / "learning_curve.png").stat().st_size > 0
     assert (run_dir / "policy.pt").is_file() and (run_dir / "summary.json").is_file()
     leftovers = [p.name for p in (run_dir / "checkpoints").iterdir() if p.name.startswith(".")]

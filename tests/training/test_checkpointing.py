@@ -150,3 +150,17 @@ def test_an_empty_replay_buffer_is_saved_and_restored_empty(tmp_path, prioritize
     VerifiedCheckpoint(empty=empty2, full=full2).load(path)
     assert len(empty2) == 0
     assert len(full2) == 8 and torch.equal(full2[:]["x"].sort().values, torch.arange(8.0))
+
+
+def test_a_save_killed_while_replacing_a_checkpoint_of_the_same_step_keeps_the_old_one(tmp_path):
+    """torchrl moves the old checkpoint of that step to a hidden backup, then renames the new
+    one in; killed in between, resume renames the backup back (bytes untouched)."""
+    _, (first, second) = _two_checkpoints(tmp_path)
+    digest = file_sha256(_largest_file(second))
+    backup = second.with_name(f".{second.name}.backup-0123456789abcdef")
+    second.rename(backup)
+    # read-only resolution does not move anything (and sees only the older checkpoint)
+    assert resolve_resume(tmp_path) == first and backup.exists()
+    assert resolve_resume(tmp_path, quarantine=True) == second
+    assert not backup.exists() and verify_checkpoint(second) == []
+    assert file_sha256(_largest_file(second)) == digest

@@ -148,10 +148,10 @@ def test_resume_continues_the_run(tmp_path, tiny):
         rows = (tmp_path / run / "eval.csv").read_text().strip().splitlines()[1:]
         return [int(r.split(",")[0]) for r in rows]
 
-    # the same evaluations at the same frames: the curve of the resumed run is the
-    # uninterrupted run's schedule (the interrupted run's final evaluation at 128 came after its
-    # last checkpoint at that step, so the restored run state, and eval.csv, do not keep it)
-    assert eval_frames("part") == eval_frames("whole") == [64, 192, 256]
+    # the uninterrupted run's schedule, plus the 128-frame run's own final evaluation: it is in
+    # that run's final checkpoint, and a resume loses nothing already written
+    assert eval_frames("whole") == [64, 192, 256]
+    assert eval_frames("part") == [64, 128, 192, 256]
 
 
 def test_resume_refuses_another_architecture(tmp_path, tiny):
@@ -282,3 +282,107 @@ def test_checkpoint_during_behaviour_cloning_with_save_buffer(tmp_path, tiny):
     assert part["interrupted"] and part["bc_updates"] == 2
     whole = train_dqn(config(resume=tmp_path), tmp_path)
     assert whole["bc_updates"] == 4 and not whole["interrupted"]
+
+
+def _eval_frames(run_dir):
+    import csv
+
+    with (run_dir / "eval.csv").open() as f:
+        return [int(row["frames"]) for row in csv.DictReader(f)]
+
+
+def _checkpointed_rows(run_dir):
+    from torchrl.checkpoint import Checkpoint
+
+    from sdqn_torchrl.training.checkpointing import resolve_resume
+
+    run_state: dict = {}
+    Checkpoint(run_state=run_state).load(resolve_resume(run_dir), components={"run_state"})
+    return [int(row["frames"]) for row in run_state["eval_rows"]]
+
+
+def test_the_final_checkpoint_holds_the_final_evaluation(tmp_path, tiny):
+    """The last rotated save and the end of the run fall on one step (256): the final
+    checkpoint must still be written after the final evaluation, or a resume loses that row."""
+    cfg = tiny()
+    cfg.eval.every_frames = 96
+    train_dqn(cfg, tmp_path)
+    assert _eval_frames(tmp_path) == [64, 192, 256]
+    assert _checkpointed_rows(tmp_path) == [64, 192, 256]
+    # resuming the finished run (e.g. a requeued cluster job) changes no row
+    cfg.resume = str(tmp_path)
+    again = train_dqn(cfg, tmp_path)
+    assert _eval_frames(tmp_path) == [64, 192, 256] and again["frames"] == 256
+
+
+def test_a_crash_after_the_final_evaluation_resumes_to_the_uninterrupted_rows(tmp_path, tiny):
+    """Killed after the final evaluation was written, before the final checkpoint."""
+
+    def config(resume=None):
+        cfg = tiny()
+        cfg.eval.every_frames = 96
+        cfg.resume = None if resume is None else str(resume)
+        return cfg
+
+    train_dqn(config(), tmp_path / "whole")
+
+    def crash(row):
+        if row["frames"] == 256:
+            raise KeyboardInterrupt  # stands in for SIGKILL: no checkpoint after this row
+
+    with pytest.raises(KeyboardInterrupt):
+        train_dqn(config(), tmp_path / "part", on_eval=crash)
+    assert _eval_frames(tmp_path / "part") == [64, 192, 256]  # written before the crash
+    train_dqn(config(resume=tmp_path / "part"), tmp_path / "part")
+    assert _eval_frames(tmp_path / "part") == _eval_frames(tmp_path / "whole") == [64, 192, 256]
+    assert _checkpointed_rows(tmp_path / "part") == [64, 192, 256]
+
+
+def test_resume_rewrites_eval_csv_to_the_checkpointed_rows(tmp_path, tiny):
+    """Rows evaluated after the checkpoint a run resumes from are dropped at once (they are
+    evaluated again), even when the resumed run evaluates nothing more."""
+    cfg = tiny()
+    cfg.eval.every_frames = 96
+    train_dqn(cfg, tmp_path)
+    # an eval.csv with a row the checkpoint does not hold (e.g. written by a run in the same
+    # directory that was killed before its next checkpoint)
+    with (tmp_path / "eval.csv").open("a") as f:
+        f.write("999," + ",".join([""] * 17) + "\n")
+    cfg.resume = str(tmp_path)
+    train_dqn(cfg, tmp_path)
+    assert _eval_frames(tmp_path) == [64, 192, 256]
+
+
+def _logged_steps(run_dir):
+    return {
+        str(p.relative_to(run_dir / "logs")): [
+            int(line.split(",")[0]) for line in p.read_text().split()
+        ]
+        for p in sorted((run_dir / "logs").rglob("*.csv"))
+    }
+
+
+def test_a_crash_between_checkpoints_leaves_no_duplicated_logged_scalars(tmp_path, tiny):
+    """The csv logger appends: rows logged after the checkpoint a run resumes from would be
+    logged a second time. Resume cuts each file back to its length at that checkpoint."""
+
+    def config(resume=None):
+        cfg = tiny()
+        cfg.logger.backend = "csv"
+        cfg.eval.every_frames = 64
+        cfg.resume = None if resume is None else str(resume)
+        return cfg
+
+    train_dqn(config(), tmp_path / "whole")
+
+    def crash(row):
+        if row["frames"] == 192:  # after the checkpoint at 128, before the one at 256
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_dqn(config(), tmp_path / "part", on_eval=crash)
+    train_dqn(config(resume=tmp_path / "part"), tmp_path / "part")
+    whole, part = _logged_steps(tmp_path / "whole"), _logged_steps(tmp_path / "part")
+    assert any("eval" in name for name in whole) and any("train" in name for name in whole)
+    assert part == whole
+    assert _eval_frames(tmp_path / "part") == _eval_frames(tmp_path / "whole")
