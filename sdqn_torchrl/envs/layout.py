@@ -391,14 +391,39 @@ class WarehouseLayout:
         )
 
     # ------------------------------------------------------------------ validation
-    def validate(self, num_agvs: int | None = None) -> WarehouseLayout:
+    def validate(
+        self, num_agvs: int | None = None, station_assignment: str | None = None
+    ) -> WarehouseLayout:
         """Check the layout can host the job; raise :class:`LayoutError` naming the problem.
 
         Checks: at least one pod spot and one picking station; every pod spot reachable by an
-        unloaded AGV from a start cell (or any aisle if there are no start cells), and by a
+        unloaded AGV from every start cell (or any aisle if there are no start cells), and by a
         loaded AGV from the spot to some station and back; every station reachable loaded from
-        some pod spot; at least ``num_agvs`` start cells.
+        some pod spot; at least ``num_agvs`` start cells. With ``station_assignment="random"``
+        (:class:`~sdqn_torchrl.envs.RMFSEnv`'s default: a task's station is drawn uniformly)
+        every pod spot needs a loaded round trip to *every* station, or some jobs could never
+        be finished; ``"nearest"`` only needs one per pod spot (the nearest reachable one is
+        assigned).
+
+        Args:
+            num_agvs: AGVs that need a start cell each (``None``: not checked).
+            station_assignment: ``"random"``, ``"nearest"`` or ``None`` (one station per pod).
+
+        Examples:
+            >>> split = WarehouseLayout.from_ascii('''
+            ... @..P..
+            ... S.PP.S
+            ... ''', validate=False)
+            >>> _ = split.validate(station_assignment="nearest")
+            >>> split.validate(station_assignment="random")  # doctest: +ELLIPSIS
+            Traceback (most recent call last):
+            ...
+            sdqn_torchrl.envs.layout.LayoutError: ... pod spot (1, 2) has no loaded route to picking station (1, 5) ...
         """
+        if station_assignment not in (None, "random", "nearest"):
+            raise LayoutError(
+                f"station_assignment must be 'random' or 'nearest', got {station_assignment!r}"
+            )
         height, width = self.shape
         if self.num_pods == 0:
             raise LayoutError(
@@ -441,6 +466,13 @@ class WarehouseLayout:
         )  # [P, S]: a loaded route pod -> station (and back: the graph is undirected)
         adjacent = (pods[:, None, :] - stations[None, :, :]).abs().sum(-1) == 1
         round_trip = shared | adjacent
+        for r, c in sources[1:]:
+            if not bool(unloaded_reach[r, c]):
+                raise LayoutError(
+                    f"layout {self.name!r}: start cell ({r}, {c}) is cut off from start cell "
+                    f"{sources[0]} (walls or stations between them): an AGV starting there can "
+                    f"never reach the pods of the other; connect the two by an aisle"
+                )
         for p in range(self.num_pods):
             r, c = pods[p].tolist()
             if not bool(unloaded_reach[r, c]):
@@ -460,6 +492,15 @@ class WarehouseLayout:
                     f"layout {self.name!r}: picking station ({r}, {c}) is unreachable by a loaded "
                     f"AGV from any pod spot; give it an aisle neighbour"
                 )
+        if station_assignment == "random" and not bool(round_trip.all()):
+            p, s = (~round_trip).nonzero()[0].tolist()
+            (r, c), (sr, sc) = pods[p].tolist(), stations[s].tolist()
+            raise LayoutError(
+                f"layout {self.name!r}: pod spot ({r}, {c}) has no loaded route to picking "
+                f"station ({sr}, {sc}) and back, but station_assignment='random' may send it "
+                f"there (loaded AGVs only use aisles): connect the two by an aisle, or use "
+                f"station_assignment=nearest"
+            )
         return self
 
     def __repr__(self) -> str:

@@ -153,13 +153,14 @@ class RMFSEnv(EnvBase):
         self.layout = WarehouseLayout.load(layout)
         if not isinstance(num_agvs, int) or num_agvs < 1:
             raise LayoutError(f"num_agvs must be a positive integer, got {num_agvs!r}")
-        self.layout.validate(num_agvs=num_agvs)
-        if num_actions not in (4, 5):
-            raise ValueError(f"num_actions must be 4 (no 'stay') or 5, got {num_actions}")
         if station_assignment not in ("random", "nearest"):
             raise ValueError(
                 f"station_assignment must be 'random' or 'nearest', got {station_assignment!r}"
             )
+        # random assignment: every pod needs a loaded round trip to every station
+        self.layout.validate(num_agvs=num_agvs, station_assignment=station_assignment)
+        if num_actions not in (4, 5):
+            raise ValueError(f"num_actions must be 4 (no 'stay') or 5, got {num_actions}")
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         self.num_agvs = num_agvs

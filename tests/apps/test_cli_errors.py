@@ -75,6 +75,14 @@ CASES = [
         2,
         r"has no picking station \('S'\)",
     ),
+    (
+        "layout_unfinishable_with_random_stations",
+        "train",
+        ["env.layout={tmp}/split.txt", "env.num_agvs=1"],
+        2,
+        r"pod spot \(1, 1\) has no loaded route to picking station \(2, 5\).*"
+        r"station_assignment=nearest",
+    ),
     ("too_many_agvs", "train", ["env.num_agvs=99"], 2, r"8 AGV start cells.*99 AGVs"),
     ("zero_agvs", "train", ["env.num_agvs=0"], 2, r"num_agvs must be"),
     (
@@ -191,6 +199,8 @@ def _prepare(work: Path) -> None:
     (work / "bad_char.txt").write_text("@..S\n.PX.\n....\n")
     (work / "ragged.txt").write_text("@..S\n.P.\n....\n")
     (work / "no_station.txt").write_text("@...\n.PP.\n....\n")
+    # column 3 fences loaded AGVs: pod (1, 1) reaches station (2, 0) only
+    (work / "split.txt").write_text("@..P..\n.P.P.P\nS..P.S\n")
     (work / "empty_run").mkdir()
     run = work / "run"
     corrupt = work / "corrupt_run"

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 
+import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -19,6 +20,8 @@ from torchrl.envs.utils import step_mdp
 
 from sdqn_torchrl.envs import LayoutError, RMFSEnv, WarehouseLayout
 from sdqn_torchrl.envs.invariants import InvariantChecker
+from sdqn_torchrl.evaluation import evaluate_policy
+from sdqn_torchrl.modules import ShortestPathPolicy
 from sdqn_torchrl.transforms import SafetyFilter
 
 
@@ -65,7 +68,17 @@ def invalid_layouts(draw):
     height, width = len(rows), len(rows[0])
     kind = draw(
         st.sampled_from(
-            ["char", "ragged", "no_station", "no_pod", "no_aisle", "agvs", "walled_pod", "empty"]
+            [
+                "char",
+                "ragged",
+                "no_station",
+                "no_pod",
+                "no_aisle",
+                "agvs",
+                "walled_pod",
+                "walled_start",
+                "empty",
+            ]
         )
     )
     r, c = draw(st.integers(0, height - 1)), draw(st.integers(0, width - 1))
@@ -98,7 +111,42 @@ def invalid_layouts(draw):
         for i in range(3):
             rows[i][width : width + 3] = box[i]
         return _join(rows), 1, r"\(\d+, \d+\)"
+    if kind == "walled_start":
+        # a start cell (last in reading order) in a wall box: an AGV there reaches no pod
+        rows += [["#"] * width, ["#", "@", "#", *["#"] * (width - 3)], ["#"] * width]
+        return _join(rows), 1, rf"start cell \({height + 1}, 1\) is cut off"
     return draw(st.sampled_from(["", "\n\n", "# only a comment\n"])), 1, r"is empty"
+
+
+@st.composite
+def split_layouts(draw):
+    """``(text, num_agvs)``: a valid map whose aisles a column of pods ("fence") splits in two
+    for *loaded* AGVs (unloaded ones drive under it), a station on each side. Every pod reaches
+    some station loaded, so ``station_assignment="nearest"`` is fine, but pods of one side
+    cannot reach the other side's stations: ``"random"`` would make unfinishable jobs."""
+    bh = draw(st.integers(1, 2))  # every pod beside the fence still touches an aisle row
+    bw = draw(st.integers(1, 3))
+    nr, nc = draw(st.integers(1, 4)), draw(st.integers(2, 5))
+    height, width = nr * (bh + 1) + 1, nc * (bw + 1) + 1
+    rows = [
+        ["." if r % (bh + 1) == 0 or c % (bw + 1) == 0 else "P" for c in range(width)]
+        for r in range(height)
+    ]
+    fence = (bw + 1) * draw(st.integers(1, nc - 1))  # an inner aisle column
+    for r in range(height):  # pods on the aisle rows (they touch both sides), walls between
+        rows[r][fence] = "P" if r % (bh + 1) == 0 else "#"
+    left = draw(st.integers(0, fence - 1))
+    right = draw(st.integers(fence + 1, width - 1))
+    extra = draw(st.lists(st.integers(0, width - 1), max_size=2, unique=True))
+    stations = {left, right, *extra} - {fence}
+    filler = draw(st.sampled_from("#."))
+    rows.append(["S" if c in stations else filler for c in range(width)])
+    rows[-1][fence] = "#"
+    aisles = [(r, c) for r, row in enumerate(rows) for c, ch in enumerate(row) if ch == "."]
+    starts = draw(st.lists(st.sampled_from(aisles), min_size=1, max_size=8, unique=True))
+    for r, c in starts:
+        rows[r][c] = "@"
+    return _join(rows), draw(st.integers(1, len(starts)))
 
 
 def _join(rows):
@@ -157,3 +205,99 @@ def test_the_strategies_cover_walls_stations_and_many_agvs():
 
     collect()
     assert all(seen.values()), seen
+
+
+_INF = 1 << 30
+
+
+def _finishable(layout, station_assignment):
+    """Every job finishable, by breadth-first distances (independent of ``validate``'s
+    component labels): each start cell reaches each pod unloaded; each pod has a loaded round
+    trip to every station it can be assigned (all with ``random``, one with ``nearest``); and
+    every station is reachable loaded from some pod."""
+    width = layout.shape[1]
+    unloaded = layout.distance_fields(loaded=False)
+    loaded = layout.distance_fields(loaded=True)
+    pods, stations = layout.pod_cells, layout.station_cells
+    pod_idx = pods[:, 0] * width + pods[:, 1]
+    st_idx = stations[:, 0] * width + stations[:, 1]
+    for r, c in layout.start_cells:
+        if bool((unloaded[pod_idx, r, c] >= _INF).any()):
+            return False
+    there = loaded[st_idx][:, pods[:, 0], pods[:, 1]] < _INF  # [S, P]: pod -> station
+    back = loaded[pod_idx][:, stations[:, 0], stations[:, 1]].T < _INF  # [S, P]: station -> pod
+    trip = there & back
+    if not bool(trip.any(1).all()):
+        return False
+    return bool(trip.all()) if station_assignment == "random" else bool(trip.any(0).all())
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(
+    spec=st.one_of(valid_layouts(max_agvs=8), split_layouts()),
+    assignment=st.sampled_from(["random", "nearest"]),
+)
+def test_validation_accepts_exactly_the_maps_whose_jobs_can_be_finished(spec, assignment):
+    """``validate(station_assignment=...)`` passes iff the distance oracle says every job of
+    that assignment can be finished; otherwise a LayoutError names the pod and the station."""
+    text, num_agvs = spec
+    layout = WarehouseLayout.from_ascii(text, validate=False)
+    try:
+        layout.validate(num_agvs=num_agvs, station_assignment=assignment)
+    except LayoutError as err:
+        assert not _finishable(layout, assignment), (str(err), text)
+        if _finishable(layout, "nearest"):  # only the random assignment's trips are missing
+            named = r"pod spot \(\d+, \d+\) .* picking station \(\d+, \d+\)"
+            assert re.search(named, str(err)) and "station_assignment=nearest" in str(err)
+        else:
+            assert re.search(r"\(\d+, \d+\)", str(err)), str(err)
+    else:
+        assert _finishable(layout, assignment), (assignment, text)
+
+
+def test_the_split_strategy_makes_maps_that_only_random_assignment_rejects():
+    counts = {"rejected by random": 0, "accepted by nearest": 0}
+
+    @settings(max_examples=40, deadline=None, database=None)
+    @given(spec=split_layouts())
+    def collect(spec):
+        layout = WarehouseLayout.from_ascii(spec[0], validate=False)
+        layout.validate(station_assignment="nearest")
+        counts["accepted by nearest"] += 1
+        try:
+            layout.validate(station_assignment="random")
+        except LayoutError:
+            counts["rejected by random"] += 1
+
+    collect()
+    assert counts["rejected by random"] >= 30 and counts["accepted by nearest"] == 40, counts
+
+
+def test_an_env_with_random_stations_refuses_a_split_map_and_nearest_finishes_it():
+    # column 3 is a fence for loaded AGVs; pod (1, 1) only reaches station (2, 0)
+    layout = WarehouseLayout.from_ascii("@..P..\n.P.P.P\nS..P.S\n", validate=False)
+    with pytest.raises(LayoutError, match=r"pod spot \(1, 1\) .* station \(2, 5\)"):
+        RMFSEnv(layout, num_agvs=1)
+    env = RMFSEnv(layout, num_agvs=1, batch_size=[2], seed=0, station_assignment="nearest")
+    metrics = evaluate_policy(env, ShortestPathPolicy(env.layout))
+    assert metrics.summary()["completion_degree"] == 1.0
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
+@given(
+    spec=st.one_of(valid_layouts(max_agvs=1), split_layouts()),
+    seed=st.integers(0, 2**16),
+)
+def test_a_planner_finishes_every_job_a_validated_map_allows(spec, seed):
+    """End to end: one AGV following shortest paths completes the whole job (every pod) on any
+    map the env accepts, with the station assignment that map allows."""
+    text, _ = spec
+    layout = WarehouseLayout.from_ascii(text, validate=False)
+    try:
+        layout.validate(station_assignment="random")
+        assignment = "random"
+    except LayoutError:
+        assignment = "nearest"
+    env = RMFSEnv(layout, num_agvs=1, batch_size=[1], seed=seed, station_assignment=assignment)
+    metrics = evaluate_policy(env, ShortestPathPolicy(env.layout, seed=seed))
+    assert metrics.summary()["completion_degree"] == 1.0, (assignment, text)
