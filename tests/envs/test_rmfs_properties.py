@@ -32,7 +32,8 @@ def layouts(draw):
 
 def _valid_layout(text):
     try:
-        return WarehouseLayout.from_ascii(text)
+        # as the env validates it (random station assignment: every pod to every station)
+        return WarehouseLayout.from_ascii(text).validate(station_assignment="random")
     except LayoutError:
         return None
 

@@ -92,7 +92,8 @@ def _layouts(draw):
 @given(text=_layouts(), seed=st.integers(0, 2**16), data=st.data())
 def test_random_layouts_never_collide_or_strand(text, seed, data):
     try:
-        layout = WarehouseLayout.from_ascii(text)
+        # as the env validates it (random station assignment: every pod to every station)
+        layout = WarehouseLayout.from_ascii(text).validate(station_assignment="random")
     except LayoutError:
         return
     num_agvs = data.draw(st.integers(1, len(layout.start_cells)))
