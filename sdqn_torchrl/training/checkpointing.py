@@ -328,12 +328,23 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
 
     Resolves ``cfg.resume`` (run directory, ``checkpoints/`` or one checkpoint), refuses a
     checkpoint of another architecture, restores every component and writes ``config.json``.
+    A fresh start (no ``resume``) refuses a run directory that holds an earlier run's
+    checkpoints, and empties the csv logs a run killed before its first checkpoint left.
     """
     resume_path = resolve_resume(cfg.resume, quarantine=True) if cfg.resume else None
     # temporaries of a killed save, whether this run resumes or starts again in the same place
     rotation_dir = resume_path.parent if resume_path is not None else Path(run_dir) / "checkpoints"
     if rotation_dir.is_dir():
         _clean_partial_saves(rotation_dir)
+        earlier = _rotated(rotation_dir)
+        if resume_path is None and earlier:
+            # a fresh run here would rotate its checkpoints in among the earlier run's (newer
+            # steps survive the rotation): a later resume= would silently continue that run
+            raise CheckpointMismatchError(
+                f"run directory {str(run_dir)!r} already holds checkpoints of an earlier run "
+                f"({earlier[-1][1].name}): continue it with resume={run_dir}, or start this run "
+                f"in another directory (hydra.run.dir=...) or after removing its checkpoints/"
+            )
     if resume_path is not None:
         check_architecture(resume_path, architecture)
     checkpointer = FinalStateRunCheckpointer(
@@ -343,7 +354,9 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
         resume_path=resume_path,
         log_dir=Path(run_dir) / "logs",
     )
-    if checkpointer.restore():
+    if not checkpointer.restore():
+        checkpointer.start_logs_afresh()  # a run killed before its first checkpoint logged some
+    else:
         run_state = checkpoint.components.get("run_state")
         if isinstance(run_state, dict) and "eval_rows" in run_state:
             # eval.csv is the restored run's rows: rows evaluated after that checkpoint
@@ -411,11 +424,17 @@ class FinalStateRunCheckpointer(RunCheckpointer):
             for f in sorted(self.log_dir.rglob("*.csv"))
         }
 
-    def _trim_logs(self) -> None:
+    def start_logs_afresh(self) -> None:
+        """Empty the csv logger's files under ``log_dir``: for a run that starts from zero
+        where one was killed before its first checkpoint (it would append to them)."""
+        self._trim_logs(lines={})
+
+    def _trim_logs(self, lines: dict | None = None) -> None:
         from sdqn_torchrl._io import atomic_write_bytes
 
-        state = self._state()
-        lines = None if state is None else state.get(self.LOG_LINES)
+        if lines is None:
+            state = self._state()
+            lines = None if state is None else state.get(self.LOG_LINES)
         if lines is None or self.log_dir is None or not self.log_dir.is_dir():
             return
         for f in sorted(self.log_dir.rglob("*.csv")):

@@ -95,6 +95,13 @@ CASES = [
     ("unknown_algorithm", "train", ["algo.name=sac"], 2, r"algo.name must be one of"),
     ("resume_missing", "train", [*TINY, "resume={tmp}/nowhere"], 2, r"resume=.* does not exist"),
     (
+        "fresh_start_in_a_used_run_directory",
+        "train",
+        [*TINY, "hydra.run.dir={tmp}/used_run"],
+        2,
+        r"already holds checkpoints of an earlier run \(checkpoint-\d+\): continue it with resume=",
+    ),
+    (
         "resume_other_architecture",
         "train",
         [*TINY, "encoder.pod_map=true", "resume={run}"],
@@ -204,6 +211,7 @@ def _prepare(work: Path) -> None:
     (work / "empty_run").mkdir()
     run = work / "run"
     corrupt = work / "corrupt_run"
+    shutil.copytree(run / "checkpoints", work / "used_run" / "checkpoints")
     shutil.copytree(run / "checkpoints", corrupt / "checkpoints")
     for ckpt in (corrupt / "checkpoints").iterdir():
         victim = max(

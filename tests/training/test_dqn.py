@@ -386,3 +386,32 @@ def test_a_crash_between_checkpoints_leaves_no_duplicated_logged_scalars(tmp_pat
     assert any("eval" in name for name in whole) and any("train" in name for name in whole)
     assert part == whole
     assert _eval_frames(tmp_path / "part") == _eval_frames(tmp_path / "whole")
+
+
+def test_a_fresh_start_in_a_directory_with_checkpoints_is_refused(tmp_path, tiny):
+    """Its checkpoints would rotate in among the earlier run's, and a later resume= would
+    continue the earlier run (the kill loop once failed that way)."""
+    train_dqn(tiny(), tmp_path)
+    with pytest.raises(CheckpointMismatchError, match=r"already holds checkpoints.*resume="):
+        train_dqn(tiny(), tmp_path)
+
+
+def test_a_fresh_start_after_a_kill_before_the_first_checkpoint_logs_afresh(tmp_path, tiny):
+    def config():
+        cfg = tiny()
+        cfg.logger.backend = "csv"
+        cfg.eval.every_frames = 64
+        return cfg
+
+    def crash(row):
+        raise KeyboardInterrupt  # at the first evaluation (64), before the checkpoint at 128
+
+    with pytest.raises(KeyboardInterrupt):
+        train_dqn(config(), tmp_path / "part", on_eval=crash)
+    assert not (tmp_path / "part" / "checkpoints").is_dir() or not any(
+        p.name.startswith("checkpoint-") for p in (tmp_path / "part" / "checkpoints").iterdir()
+    )
+    assert _logged_steps(tmp_path / "part")  # it logged something
+    train_dqn(config(), tmp_path / "part")  # no checkpoint to resume: start again
+    train_dqn(config(), tmp_path / "whole")
+    assert _logged_steps(tmp_path / "part") == _logged_steps(tmp_path / "whole")
