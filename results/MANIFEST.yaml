@@ -1,14 +1,19 @@
 # Every file of results/ that no deeper MANIFEST.yaml covers, with the command that wrote it.
 # Convention and checker: sdqn_torchrl/provenance.py, tests/test_results_manifest.py.
-# Archived files (kill_loop.md, kill_loop_attempt1.log) are recorded in ARCHIVE.json.
+# Archived files (kill_loop_attempt1.log) are recorded in ARCHIVE.json; soak/ holds the earlier soak runs' own outputs.
 docs:
   - HISTORY.md      # pre-protocol tables moved out of the README, with the commits that held removed files
   - quickstart.md   # the measured quickstart run (its files: quickstart/, archived)
-  - soak.md         # assembled by hand from the soak runs' own outputs, archived in soak/
 scripts:
   - fleet_stages.sh
   - fleet_stages_short.sh
 commands:
+  - run: nice -n 15 python benchmarks/soak.py --agent-steps 1e7 --train-minutes 30 --sample-seconds 15 --policies random random+filter shortest_path+filter pibt+filter --train-args experiment=paper_1agv logger=none algo.buffer_size=5000 --out results/soak.md
+    writes: [soak.md, soak.rss.csv]
+    note: run from the reliability2 worktree (its absolute --out path is on the file's first line), 2026-12-15
+  - run: nice -n 15 python benchmarks/kill_loop.py --rounds 10 --out results/kill_loop.md
+    writes: [kill_loop.md]
+    note: run from the reliability2 worktree (absolute --out path on the file's first line), 2026-12-15
   - run: python benchmarks/bench_env.py
     writes: [bench_env.md]
   - run: python benchmarks/bench_transforms.py

@@ -75,6 +75,14 @@ CASES = [
         2,
         r"has no picking station \('S'\)",
     ),
+    (
+        "layout_unfinishable_with_random_stations",
+        "train",
+        ["env.layout={tmp}/split.txt", "env.num_agvs=1"],
+        2,
+        r"pod spot \(1, 1\) has no loaded route to picking station \(2, 5\).*"
+        r"station_assignment=nearest",
+    ),
     ("too_many_agvs", "train", ["env.num_agvs=99"], 2, r"8 AGV start cells.*99 AGVs"),
     ("zero_agvs", "train", ["env.num_agvs=0"], 2, r"num_agvs must be"),
     (
@@ -86,6 +94,13 @@ CASES = [
     ),
     ("unknown_algorithm", "train", ["algo.name=sac"], 2, r"algo.name must be one of"),
     ("resume_missing", "train", [*TINY, "resume={tmp}/nowhere"], 2, r"resume=.* does not exist"),
+    (
+        "fresh_start_in_a_used_run_directory",
+        "train",
+        [*TINY, "hydra.run.dir={tmp}/used_run"],
+        2,
+        r"already holds checkpoints of an earlier run \(checkpoint-\d+\): continue it with resume=",
+    ),
     (
         "resume_other_architecture",
         "train",
@@ -191,9 +206,12 @@ def _prepare(work: Path) -> None:
     (work / "bad_char.txt").write_text("@..S\n.PX.\n....\n")
     (work / "ragged.txt").write_text("@..S\n.P.\n....\n")
     (work / "no_station.txt").write_text("@...\n.PP.\n....\n")
+    # column 3 fences loaded AGVs: pod (1, 1) reaches station (2, 0) only
+    (work / "split.txt").write_text("@..P..\n.P.P.P\nS..P.S\n")
     (work / "empty_run").mkdir()
     run = work / "run"
     corrupt = work / "corrupt_run"
+    shutil.copytree(run / "checkpoints", work / "used_run" / "checkpoints")
     shutil.copytree(run / "checkpoints", corrupt / "checkpoints")
     for ckpt in (corrupt / "checkpoints").iterdir():
         victim = max(
