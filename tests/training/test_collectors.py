@@ -149,7 +149,8 @@ def test_train_dqn_with_multi_async_trains_and_resumes(tmp_path, tiny):
     assert (second["frames"], second["updates"]) == (256, 4)
     assert second["epsilon"] < first["epsilon"] < 1.0
     rows = (tmp_path / "eval.csv").read_text().strip().splitlines()[1:]
-    assert [int(r.split(",")[0]) for r in rows] == [64, 192, 256]
+    # the interrupted run's final evaluation (128) is kept, as with the in-process collector
+    assert [int(r.split(",")[0]) for r in rows] == [64, 128, 192, 256]
 
 
 @pytest.mark.slow

@@ -1,0 +1,33 @@
+# Every file of results/ that no deeper MANIFEST.yaml covers, with the command that wrote it.
+# Convention and checker: sdqn_torchrl/provenance.py, tests/test_results_manifest.py.
+# Archived files (kill_loop_attempt1.log) are recorded in ARCHIVE.json; soak/ holds the earlier soak runs' own outputs.
+docs:
+  - HISTORY.md      # pre-protocol tables moved out of the README, with the commits that held removed files
+  - quickstart.md   # the measured quickstart run (its files: quickstart/, archived)
+scripts:
+  - fleet_stages.sh
+  - fleet_stages_short.sh
+commands:
+  - run: nice -n 15 python benchmarks/soak.py --agent-steps 1e7 --train-minutes 30 --sample-seconds 15 --policies random random+filter shortest_path+filter pibt+filter --train-args experiment=paper_1agv logger=none algo.buffer_size=5000 --out results/soak.md
+    writes: [soak.md, soak.rss.csv]
+    note: run from the reliability2 worktree (its absolute --out path is on the file's first line), 2026-12-15
+  - run: nice -n 15 python benchmarks/kill_loop.py --rounds 10 --out results/kill_loop.md
+    writes: [kill_loop.md]
+    note: run from the reliability2 worktree (absolute --out path on the file's first line), 2026-12-15
+  - run: python benchmarks/bench_env.py
+    writes: [bench_env.md]
+  - run: python benchmarks/bench_transforms.py
+    writes: [bench_transforms.md]
+  - run: python benchmarks/bench_planner.py
+    writes: [bench_planner.md]
+  - run: OMP_NUM_THREADS=1 python benchmarks/bench_training.py --agvs 1 8 2 4 --collect-batches 10 --updates 10 --rounds 2
+    writes: [bench_training.md]
+  - run: python benchmarks/planner_job.py
+    writes: [planner_job.md, planner_job.csv]
+  - run: python benchmarks/planner_job.py --planners pibt token_passing --rows grid64:128 --out results/planner_job_grid64.md
+    writes: [planner_job_grid64.md, planner_job_grid64.csv]
+  - run: python benchmarks/pibt_jobs.py --grid
+    writes: [pibt_jobs.md]
+  - run: python benchmarks/bench_snn_latency.py
+    writes: [snn_latency.md]
+    note: an earlier version of the script (untrained network, synthetic planes), 2026-12-13
