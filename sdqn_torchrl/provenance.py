@@ -412,17 +412,25 @@ def _command_outputs(command: str, root: Path) -> tuple[list[str] | None, str | 
         if not (root / script).is_file():
             return None, f"{script} is not in the repository"
         out = None
+        extra = []  # --out-<what> options (e.g. bench_training's --out-collectors) write too
         for i, tok in enumerate(args):
             if tok == "--out" and i + 1 < len(args):
                 out = args[i + 1]
             elif tok.startswith("--out="):
                 out = tok.split("=", 1)[1]
+            elif tok.startswith("--out-") and "=" in tok:
+                extra.append(tok.split("=", 1)[1])
+            elif tok.startswith("--out-") and i + 1 < len(args):
+                extra.append(args[i + 1])
         out = out or _script_default_out(root / script)
-        if out is None:
+        if out is None and not extra:
             return None, None
-        out = _norm(out, root)
-        stem = str(PurePosixPath(out).with_suffix(""))
-        return [out, f"{stem}.*"], None  # a benchmark may write <out>.md and <out>.csv
+        paths = []
+        for path in ([out] if out is not None else []) + extra:
+            path = _norm(path, root)
+            stem = str(PurePosixPath(path).with_suffix(""))
+            paths += [path, f"{stem}.*"]  # a benchmark may write <out>.md and <out>.csv
+        return paths, None
     ov = _overrides(args)
     if prog == "sdqn-train":  # resume=<run dir> continues writing into that directory
         run_dir = ov.get("resume") or ov.get("hydra.run.dir")

@@ -162,6 +162,10 @@ def test_archive_app_writes_and_fails_cleanly(tmp_path):
         ("results/fleet_stages.sh 8 results/f 54321 env.num_envs=4", "results/f/shields.json"),
         ("python benchmarks/bench_env.py", "results/bench_env.md"),  # the script's default
         ("python benchmarks/planner_job.py --out results/p.md", "results/p.csv"),
+        (  # an --out-<what> option writes as well as the default --out
+            "python benchmarks/bench_training.py --collector single --out-collectors results/t/c.md",
+            "results/t/c.md",
+        ),
     ],
 )
 def test_command_outputs(command, expected):
