@@ -125,11 +125,13 @@ class _GridNet(nn.Module):
             out = self.net(flat)
         return out.float().reshape(*lead, -1)
 
-    def channels_last_(self) -> _GridNet:
+    def channels_last_(self, enabled: bool = True) -> _GridNet:
         """Store weights (and feed inputs) in ``channels_last``: ~1.3x faster fp32 convs on CPU,
-        ~1.8x in bf16 (oneDNN's native layout; ``benchmarks/bench_training.py``)."""
-        self.to(memory_format=torch.channels_last)
-        self._channels_last = True
+        ~1.8x in bf16 (oneDNN's native layout; ``benchmarks/bench_training.py``).
+        ``enabled=False`` returns to the contiguous layout."""
+        fmt = torch.channels_last if enabled else torch.contiguous_format
+        self.to(memory_format=fmt)
+        self._channels_last = bool(enabled)
         return self
 
     def set_precision(self, precision: str) -> _GridNet:

@@ -191,6 +191,9 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         )
     stages: list[dict] = []
     if cfg.distill.epochs > 0:
+        from sdqn_torchrl.training.precision import resolve_precision
+
+        precision = resolve_precision(getattr(cfg.distill, "precision", "fp32"), cfg.device)
         student, report = distill(
             teacher,
             train["observation"],
@@ -203,6 +206,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             batch_size=cfg.distill.batch_size,
             seed=cfg.seed,
             device=cfg.device,
+            precision=precision,
             progress=cfg.progress,
         )
         stages.append(
@@ -213,6 +217,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "lr": float(cfg.distill.lr),
                 "lr_schedule": cfg.distill.lr_schedule,
                 "batch_size": int(cfg.distill.batch_size),
+                "precision": precision,
                 "kept_epoch": int(report["best_epoch"]),
                 "changed_weights": bool(report["best_epoch"] > 0),
             }

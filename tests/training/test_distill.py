@@ -178,3 +178,21 @@ def test_each_epoch_is_logged(caplog):
     lines = [r.getMessage() for r in caplog.records if r.name == "sdqn_torchrl.training.distill"]
     assert [line.split(":")[0] for line in lines] == ["distill epoch 1/2", "distill epoch 2/2"]
     assert "held-out agreement" in lines[0]
+
+
+def test_bf16_precision_trains_and_keeps_fp32_weights():
+    # bf16 autocast is the fast path on AMX CPUs; the student it returns is an fp32 network
+    # (the conversion runs in fp32) and it still learns the teacher's labels
+    states = sparse_states(128)
+    teacher = biased_teacher(states)
+    kwargs = dict(epochs=3, batch_size=16, lr=1e-3, seed=0, progress=False)
+    student, report = distill(teacher, states, precision="bf16", **kwargs)
+    assert report["config"]["precision"] == "bf16"
+    assert all(p.dtype == torch.float32 for p in student.parameters())
+    assert all(p.is_contiguous() for p in student.parameters())  # the layout it came in
+    assert report["final_agreement"] >= report["initial_agreement"]
+    _, fp32 = distill(teacher, states, **kwargs)
+    # a different arithmetic: the training losses are not bit-identical to fp32's
+    assert report["history"][0]["train_loss"] != fp32["history"][0]["train_loss"]
+    with pytest.raises(ValueError, match="precision must be"):
+        distill(teacher, states, precision="fp16", **kwargs)
