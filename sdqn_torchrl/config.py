@@ -145,6 +145,10 @@ class AlgoConfig:
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
     bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
     init_from: str | None = None  # policy.pt to start from (e.g. another fleet size's network)
+    # DAgger on warehouses of several fleet sizes at once (one shared network), e.g. [1, 2, 4, 8];
+    # each size gets an equal share of the agent-states (training/guided.py fleet_mix_envs).
+    # Validation (eval.csv, keep-best) stays on env.num_agvs. []: env.num_agvs only
+    fleet_mix: list[int] = field(default_factory=list)
     # policy-gradient baselines (ppo, a2c)
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.01

@@ -15,6 +15,7 @@ the losses accept any move of the set of equally good ones instead of the planne
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable
@@ -45,6 +46,8 @@ __all__ = [
     "agents_to_samples",
     "add_shield",
     "dagger_pretrain",
+    "fleet_mix_envs",
+    "fleet_streams",
     "make_bc_state",
 ]
 
@@ -476,6 +479,81 @@ def make_bc_state(algo: Any, net: nn.Module, device: torch.device | str) -> dict
     return {"demo": demo, "optimizer": torch.optim.Adam(net.parameters(), lr=algo.bc_lr)}
 
 
+@dataclass
+class _FleetStream:
+    """One fleet size's DAgger rollout: its env, teacher labeller, demonstrator, last state."""
+
+    num_agvs: int
+    env: Any
+    labeller: ExpertLabeller
+    demonstrator: TensorDictModuleBase
+    td: TensorDictBase | None = None
+
+
+def fleet_mix_envs(num_envs: int, num_agvs: int, mix: list[int] | tuple[int, ...]) -> list[int]:
+    """Warehouses per fleet size of ``algo.fleet_mix``: each size gets an equal share of the
+    run's ``num_envs * num_agvs`` agent-states per step (at least one warehouse).
+
+    Examples:
+        >>> fleet_mix_envs(16, 8, [1, 2, 4, 8])
+        [32, 16, 8, 4]
+    """
+    if not mix:
+        return [int(num_envs)]
+    bad = [n for n in mix if isinstance(n, bool) or int(n) != n or n < 1]
+    if bad or len(set(mix)) != len(mix):
+        raise ValueError(
+            f"algo.fleet_mix must list distinct fleet sizes >= 1 (e.g. [1, 2, 4, 8]), got {list(mix)}"
+        )
+    share = num_envs * num_agvs / len(mix)
+    return [max(1, round(share / int(n))) for n in mix]
+
+
+def fleet_streams(cfg: Any, env, shield: str) -> list[_FleetStream]:
+    """The DAgger rollouts of ``cfg``: one per fleet size of ``algo.fleet_mix`` (``[]``: the
+    run's own ``env.num_agvs``). A size of the mix gets its own env on its own ``train``-stream
+    seed, with :func:`fleet_mix_envs` warehouses, behind ``shield``."""
+    from sdqn_torchrl.streams import stream_seed
+    from sdqn_torchrl.training.env_factory import make_env
+
+    algo = cfg.algo
+    device = torch.device(cfg.device)
+    mix = [int(n) for n in (getattr(algo, "fleet_mix", None) or [])]
+    sizes = mix or [int(cfg.env.num_agvs)]
+    warehouses = fleet_mix_envs(cfg.env.num_envs, cfg.env.num_agvs, mix)
+    streams = []
+    for n, envs in zip(sizes, warehouses):
+        if mix:
+            sub = copy.deepcopy(cfg)
+            sub.env.num_agvs = n
+            sub.env.num_envs = envs
+            # a seed of its own per fleet size: no two sizes roll out the same job order
+            seed = stream_seed("train", cfg.seed + 7 + 1000 * n)
+            sized = make_env(sub, envs, seed=seed, device=device)
+            if shield != "none":
+                sized = add_shield(sized, shield, **shield_kwargs(cfg, shield))
+        elif shield != "none":
+            sized = add_shield(
+                make_env(
+                    cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed + 7), device=device
+                ),
+                shield,
+                **shield_kwargs(cfg, shield),
+            )
+        else:
+            sized = env
+        layout = sized.base_env.layout
+        labeller = ExpertLabeller(layout, teacher=algo.teacher, seed=cfg.seed, device=device)
+        if algo.teacher == "shortest_path":
+            demonstrator = ShortestPathPolicy(
+                layout, detour_prob=0.25, seed=cfg.seed, device=device
+            )
+        else:
+            demonstrator = make_teacher(algo.teacher, layout, seed=cfg.seed + 1, device=device)
+        streams.append(_FleetStream(n, sized, labeller, demonstrator))
+    return streams
+
+
 def dagger_pretrain(
     cfg,
     env,
@@ -508,27 +586,13 @@ def dagger_pretrain(
     """
     algo = cfg.algo
     device = torch.device(cfg.device)
-    layout = env.base_env.layout
     num_actions = cfg.env.num_actions
-    labeller = ExpertLabeller(layout, teacher=algo.teacher, seed=cfg.seed, device=device)
-    if algo.teacher == "shortest_path":
-        demonstrator = ShortestPathPolicy(layout, detour_prob=0.25, seed=cfg.seed, device=device)
-    else:
-        demonstrator = make_teacher(algo.teacher, layout, seed=cfg.seed + 1, device=device)
     shield = getattr(algo, "dagger_shield", "none")
     if shield not in ("none", "stay", "best_safe", "pibt"):
         raise ValueError(
             f"algo.dagger_shield must be 'none', 'stay', 'best_safe' or 'pibt', got {shield!r}"
         )
-    if shield != "none":
-        from sdqn_torchrl.streams import stream_seed
-        from sdqn_torchrl.training.env_factory import make_env
-
-        env = add_shield(
-            make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed + 7), device=device),
-            shield,
-            **shield_kwargs(cfg, shield),
-        )
+    streams = fleet_streams(cfg, env, shield)
     if bc_state is None:
         bc_state = make_bc_state(algo, net, device)
     demo, optimizer = bc_state["demo"], bc_state["optimizer"]
@@ -536,27 +600,37 @@ def dagger_pretrain(
     steps_per_round = max(1, algo.demo_frames // cfg.env.num_envs)
     epsilon = float(getattr(algo, "dagger_epsilon", 0.05))
     rounds = int(run_state.get("dagger_rounds", 0))
-    td = env.reset()
+    for stream in streams:
+        stream.td = stream.env.reset()
     while run_state["bc_updates"] < algo.bc_updates and not stop.requested:
         teacher_round = rounds == 0
-        acting = demonstrator if teacher_round else actor
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = []
-            for _ in range(steps_per_round):
-                td = acting(td)
-                if teacher_round and shield != "none":
-                    _preference_from_action(td, num_actions)
-                td = labeller(td)
-                if not teacher_round and epsilon > 0:  # a little exploration off the greedy path
-                    action = td.get(ACTION)
-                    noise = torch.rand(action.shape, device=device) < epsilon
-                    rand = torch.randint(num_actions, noise.shape, device=device)
-                    td.set(ACTION, torch.where(noise, rand, action))
-                td, td_next = env.step_and_maybe_reset(td)
-                rollout.append(td)
-                td = td_next
-            batch = torch.stack(rollout, dim=1)
-        fresh = agents_to_samples(batch, with_expert=True)
+        batches = []
+        # one vectorised rollout per fleet size (a handful of envs, each batched over its
+        # warehouses and agents); their agent-samples go to one buffer for the shared network
+        for stream in streams:
+            acting = stream.demonstrator if teacher_round else actor
+            td = stream.td
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                rollout = []
+                for _ in range(steps_per_round):
+                    td = acting(td)
+                    if teacher_round and shield != "none":
+                        _preference_from_action(td, num_actions)
+                    td = stream.labeller(td)
+                    if (
+                        not teacher_round and epsilon > 0
+                    ):  # a little exploration off the greedy path
+                        action = td.get(ACTION)
+                        noise = torch.rand(action.shape, device=device) < epsilon
+                        rand = torch.randint(num_actions, noise.shape, device=device)
+                        td.set(ACTION, torch.where(noise, rand, action))
+                    td, td_next = stream.env.step_and_maybe_reset(td)
+                    rollout.append(td)
+                    td = td_next
+                stream.td = td
+                batches.append(torch.stack(rollout, dim=1))
+        fresh = torch.cat([agents_to_samples(b, with_expert=True) for b in batches])
+        frames = sum(b.numel() for b in batches)
         if not teacher_round:  # scored before training on them: held-out agreement
             score = heldout_agreement(net, fresh.to(device))
             run_state.update(
@@ -567,7 +641,7 @@ def dagger_pretrain(
         run_state["teacher_stay_rate"] = float((fresh.get("expert_action") == STAY).float().mean())
         # imitation needs no next state: half the memory per sample
         demo.extend(fresh.select("observation", "expert_action", "expert_moves"))
-        run_state["frames"] += batch.numel()
+        run_state["frames"] += frames
         updates = min(algo.bc_updates - run_state["bc_updates"], algo.bc_updates_per_round)
         acc = 0.0
         for _ in range(updates):
@@ -590,7 +664,7 @@ def dagger_pretrain(
                 }
             )
         if bar is not None:
-            bar.update(batch.numel())
+            bar.update(frames)
             bar.set_postfix(
                 stage="bc",
                 bc_upd=run_state["bc_updates"],

@@ -209,3 +209,42 @@ def test_init_from_warm_starts_the_network(tmp_path, tiny):
     a = torch.load(tmp_path / "a" / "policy.pt", weights_only=True)["state_dict"]
     b = torch.load(tmp_path / "b" / "policy.pt", weights_only=True)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_fleet_mix_gives_each_fleet_size_an_equal_share_of_agent_states(tiny):
+    from sdqn_torchrl.training.guided import fleet_mix_envs, fleet_streams
+
+    assert fleet_mix_envs(16, 8, [1, 2, 4, 8]) == [32, 16, 8, 4]
+    assert fleet_mix_envs(4, 2, []) == [4]  # no mix: the run's own envs
+    for bad in ([0, 2], [2, 2], [1.5]):
+        with pytest.raises(ValueError, match="fleet_mix"):
+            fleet_mix_envs(4, 2, bad)
+    cfg = tiny(guided=True, dagger_shield="pibt", fleet_mix=[1, 2, 4])
+    cfg.env.num_agvs, cfg.env.num_actions = 2, 5
+    streams = fleet_streams(cfg, None, "pibt")
+    assert [s.num_agvs for s in streams] == [1, 2, 4]
+    shapes = [tuple(s.env.reset()["agents", "observation"].shape[:2]) for s in streams]
+    assert shapes == [(3, 1), (1, 2), (1, 4)]  # 8 agent-states / 3 sizes each, >= 1 warehouse
+    assert cfg.env.num_agvs == 2 and cfg.env.num_envs == 4  # the run's own config is untouched
+
+
+def test_dagger_on_a_fleet_mix_trains_one_network_on_every_size(tmp_path, tiny):
+    from sdqn_torchrl.training import train_dqn
+
+    cfg = tiny(
+        guided=True,
+        teacher="pibt",
+        demo_frames=128,
+        bc_updates=4,
+        bc_updates_per_round=2,
+        dagger_shield="pibt",
+        bc_stop_on_finish=False,
+        total_frames=0,
+        fleet_mix=[1, 2],
+    )
+    cfg.env.num_agvs, cfg.env.num_actions = 2, 5
+    cfg.encoder.others_loaded = True
+    summary = train_dqn(cfg, tmp_path)
+    assert summary["bc_updates"] == 4
+    # 2 rounds x 32 steps x (4 one-AGV + 2 two-AGV warehouses)
+    assert summary["frames"] == 2 * 32 * (4 + 2)
