@@ -96,6 +96,10 @@ class ModelConfig:
     name: str = "paper_qnet"
     bias: bool = True
     init: str = "kaiming"  # "default": PyTorch's init (the sparse-input trap, see PaperQNet)
+    # stages (sdqn-eval, sdqn-rollout, ...) may load a network trained on another grid: the
+    # paper network's weights are grid-independent (last pooling = (H/4, W/4), then 1x1 convs),
+    # so e.g. a 16x16 policy runs on `large` (32x32). Off: a grid mismatch is an error
+    grid_transfer: bool = False
 
 
 @dataclass

@@ -73,14 +73,11 @@ def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
     if not isinstance(payload, dict) or "state_dict" not in payload:
         raise CheckpointMismatchError(f"{str(path)!r} is not a policy file written by sdqn-torchrl")
     arch = payload.get("architecture", {})
+    grid = _grid_for(cfg, path, tuple(arch.get("grid_shape", (16, 16))))
     if arch.get("class") == "PaperQNet":
-        net = PaperQNet(
-            arch["in_channels"], arch["num_actions"], arch["grid_shape"], bias=arch["bias"]
-        )
+        net = PaperQNet(arch["in_channels"], arch["num_actions"], grid, bias=arch["bias"])
     else:
-        net = build_qnet(
-            cfg, observation_channels(cfg), cfg.env.num_actions, arch.get("grid_shape", (16, 16))
-        )
+        net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, grid)
     expected = {"in_channels": observation_channels(cfg), "num_actions": cfg.env.num_actions}
     diffs = [
         f"{k}: file {arch.get(k)!r} vs config {v!r}"
@@ -94,6 +91,26 @@ def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
         )
     net.load_state_dict(payload["state_dict"])
     return net.to(cfg.device).eval()
+
+
+def _grid_for(cfg: Any, path: Path, file_grid: tuple[int, ...]) -> tuple[int, int]:
+    """The grid to build a saved network on: its own, or with ``model.grid_transfer`` the
+    layout's (the paper network's weights do not depend on the grid: its last pooling averages
+    over ``(H/4, W/4)``, and its two last layers are 1x1 convolutions)."""
+    from sdqn_torchrl.envs.layout import WarehouseLayout
+
+    grid = tuple(int(v) for v in WarehouseLayout.load(cfg.env.layout).shape)
+    file_grid = tuple(int(v) for v in file_grid)
+    if file_grid == grid:
+        return grid
+    if not getattr(cfg.model, "grid_transfer", False):
+        raise CheckpointMismatchError(
+            f"{str(path)!r} was trained on a {file_grid[0]}x{file_grid[1]} grid, but the layout "
+            f"{cfg.env.layout!r} is {grid[0]}x{grid[1]}. Use the layout it was trained on, or "
+            "pass model.grid_transfer=true to run the same weights on this grid (a transfer: "
+            "its last pooling then averages over a larger map it never saw)"
+        )
+    return grid
 
 
 def load_dataset_split(cfg: Any, run_dir: Path) -> tuple[TensorDictBase, TensorDictBase]:
