@@ -334,7 +334,9 @@ class ReportConfig:
     """``sdqn-report``: which run directories feed the paper's tables (``conf/report/*.yaml``).
 
     ``fleet_runs``: fleet size -> run directory (``conversion*.csv``, ``shields.json`` /
-    ``evaluation.json``, ``snn.json``, ``export/``), ``null`` = not run. ``cl_runs``: entries
+    ``evaluation.json``, ``snn.json``, ``export/``), or a list of them, newest first (each file
+    from the first directory that has it; job rows merged by policy and shield), ``null`` = not
+    run. ``cl_runs``: entries
     ``{agvs, cl, eval_csv}``. ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
     paper's own numbers (``table1``, ``table2``, ``table3``), transcribed as data.
     """

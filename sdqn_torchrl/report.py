@@ -28,6 +28,7 @@ __all__ = [
     "read_conversion",
     "read_evaluations",
     "read_eval_csv",
+    "run_dirs",
     "build_report",
 ]
 
@@ -211,11 +212,46 @@ def _architecture_of(run: Path) -> dict | None:
     return None
 
 
+def run_dirs(entry: Any) -> list[Path]:
+    """The run directories of one ``fleet_runs`` entry: ``null``, a path, or a list of paths
+    (newest first: a file is read from the first directory that has it, and job rows of a
+    later directory fill only the (policy, shield) pairs the earlier ones lack).
+
+    Examples:
+        >>> [str(p) for p in run_dirs(["runs/v2", "results/v1"])], run_dirs(None)
+        (['runs/v2', 'results/v1'], [])
+    """
+    if not entry:
+        return []
+    if isinstance(entry, (str, Path)):
+        return [Path(entry)]
+    return [Path(p) for p in entry if p]
+
+
+def _first_with(dirs: list[Path], *names: str) -> Path | None:
+    """The first directory of ``dirs`` holding one of ``names``."""
+    return next((d for d in dirs if any((d / n).is_file() for n in names)), None)
+
+
+def _evaluations(dirs: list[Path]) -> list[dict]:
+    rows, seen = [], set()
+    for d in dirs:
+        if not d.is_dir():
+            continue
+        for r in read_evaluations(d):
+            key = (r["policy"], r["shield"])
+            if key not in seen:
+                seen.add(key)
+                rows.append(r)
+    return rows
+
+
 def _fleet_runs(cfg) -> list[tuple[str, Path]]:
     out = []
-    for agvs, path in cfg.fleet_runs.items():
-        if path:
-            out.append((f"{agvs} AGV", Path(path)))
+    for agvs, entry in cfg.fleet_runs.items():
+        run = _first_with(run_dirs(entry), "student.pt", "policy.pt")
+        if run is not None:
+            out.append((f"{agvs} AGV", run))
     return out
 
 
@@ -235,10 +271,11 @@ def _section_table2(cfg) -> list[str]:
     body = []
     paper_rows = {(int(r["agvs"]), bool(r["distillation"])): r for r in cfg.paper.get("table2", [])}
     jobs_body = []
-    for agvs, path in cfg.fleet_runs.items():
+    for agvs, entry in cfg.fleet_runs.items():
         n = int(agvs)
-        run = Path(path) if path else None
-        conv = read_conversion(run, cfg.timesteps) if run is not None and run.is_dir() else {}
+        dirs = run_dirs(entry)
+        run = _first_with(dirs, *_CONVERSION_FILES)
+        conv = read_conversion(run, cfg.timesteps) if run is not None else {}
         for net, distilled in (("raw", False), ("distilled", True)):
             p = paper_rows.get((n, distilled), {})
             paper_cr = " / ".join(f"{v:.2f}" for v in p.get("cr", [])) or "-"
@@ -247,8 +284,8 @@ def _section_table2(cfg) -> list[str]:
                 continue
             cells = [_fmt(conv["scale"].get((net, k)), pct=True) for k in ks]
             body.append([n, "yes" if distilled else "no", *cells, f"`{conv['file']}`", paper_cr])
-        evals = read_evaluations(run) if run is not None and run.is_dir() else []
-        snn_k = _deployed_k(run) if run is not None else None
+        evals = _evaluations(dirs)
+        snn_k = _deployed_k(_first_with(dirs, "snn.json"))
         p = paper_rows.get((n, True), {})
         paper_job = _paper_job(p, snn_k)
         if not evals:
@@ -314,7 +351,8 @@ def _section_cr_vs_t(cfg, out_dir: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = [(a, Path(p)) for a, p in cfg.fleet_runs.items() if p and Path(p).is_dir()]
+    runs = [(a, _first_with(run_dirs(p), *_CONVERSION_FILES)) for a, p in cfg.fleet_runs.items()]
+    runs = [(a, r) for a, r in runs if r is not None]
     series = [(a, read_conversion(r, cfg.timesteps)) for a, r in runs]
     series = [(a, c) for a, c in series if c and c["timesteps"]]
     lines = ["## CR against time steps T (the paper's Fig. 5)", ""]
@@ -458,8 +496,8 @@ def _section_table3(cfg) -> list[str]:
     else:
         lines += [f"Latency: {NOT_RUN}.", ""]
     body = []
-    for agvs, path in cfg.fleet_runs.items():
-        run = Path(path) if path else None
+    for agvs, entry in cfg.fleet_runs.items():
+        run = _first_with(run_dirs(entry), "export/export.json")
         exp = run / "export" / "export.json" if run is not None else None
         if exp is None or not exp.is_file():
             body.append([agvs, NOT_RUN, "-", "-", "-", "-"])

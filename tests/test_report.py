@@ -101,3 +101,33 @@ def test_report_reads_runs_and_marks_missing_ones(tmp_path):
     assert "2 AGV, CL=1 | not run" in text and "A2C (CL=10) | not run" in text
     assert "93.17 / 3940.52" in text  # the paper's distilled SNN at the deployed k=7, 2 AGVs
     assert (tmp_path / "out" / "cr_vs_timesteps.png").is_file()
+
+
+def test_a_fleet_size_may_read_several_run_directories_newest_first(tmp_path):
+    def shields(run, policy, length):
+        run.mkdir()
+        row = {"jobs": 5, "completion_degree": 1.0, "finished_fraction": 1.0}
+        (run / "shields.json").write_text(
+            json.dumps({"results": {policy: {"pibt": {**row, "action_length": length}}}})
+        )
+
+    new, old = tmp_path / "v2", tmp_path / "v1"
+    shields(new, "snn", 4444.5)
+    shields(old, "snn", 5555.5)  # superseded by the newer directory's SNN row
+    data = json.loads((old / "shields.json").read_text())
+    data["results"]["ann"] = {
+        "pibt": {"jobs": 5, "completion_degree": 1.0, "action_length": 4321.5}
+    }
+    (old / "shields.json").write_text(json.dumps(data))
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(ReportConfig),
+        {
+            "out_dir": str(tmp_path / "out"),
+            "fleet_runs": {"8": [str(new), str(old)]},
+            "paper": _paper_yaml().paper,
+        },
+    )
+    text = build_report(cfg).read_text()
+    assert "4,444.5" in text and "4,321.5" in text  # the new SNN row, the old ANN row
+    assert "5,555.5" not in text
+    assert f"`{new / 'shields.json'}`" in text and f"`{old / 'shields.json'}`" in text
