@@ -244,6 +244,9 @@ class DistillConfig:
     snn_epochs: int = 0
     snn_lr: float = 1e-4
     snn_batch_size: int = 128
+    # states of the SNN-aware fine-tuning: a random subset (seed) of the training split, which
+    # costs T forward passes per state; 0 = all of it
+    snn_states: int = 0
 
 
 @dataclass

@@ -249,10 +249,11 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     if cfg.distill.snn_epochs > 0:
         from sdqn_torchrl.training.spiking_finetune import spiking_finetune
 
+        snn_train = _subset(train, int(getattr(cfg.distill, "snn_states", 0)), cfg.seed)
         student, report["snn_finetune"] = spiking_finetune(
             student.train(),
-            train["observation"],
-            train["q_values"].reshape(-1, train["q_values"].shape[-1]).argmax(-1),
+            snn_train["observation"],
+            snn_train["q_values"].reshape(-1, snn_train["q_values"].shape[-1]).argmax(-1),
             timesteps=cfg.convert.timesteps,
             first_layer_scale=cfg.convert.first_layer_scale,
             spike_mode=cfg.convert.spike_mode,
@@ -274,6 +275,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "timesteps": int(cfg.convert.timesteps),
                 "first_layer_scale": float(cfg.convert.first_layer_scale),
                 "spike_mode": cfg.convert.spike_mode,
+                "states": len(snn_train),
                 "kept_epoch": kept,
                 # keep-best returns epoch 0 (its input) when no epoch improved: rejected
                 "accepted": kept > 0,
@@ -298,6 +300,15 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     )
     atomic_write_json(run_dir / "distill.json", report, default=float)
     return report
+
+
+def _subset(data: TensorDictBase, n: int, seed: int) -> TensorDictBase:
+    """``n`` states of ``data`` drawn without replacement (seeded; all of them for ``n <= 0``
+    or ``n >= len(data)``), in their stored order."""
+    if n <= 0 or n >= len(data):
+        return data
+    idx = torch.randperm(len(data), generator=torch.Generator().manual_seed(int(seed)))[:n]
+    return data[idx.sort().values]
 
 
 def describe_lineage(lineage: dict | None, depth: int = 0) -> str:

@@ -179,8 +179,11 @@ def test_distillation_can_continue_from_the_student(pipeline_run):
 def test_snn_aware_finetuning_stage_alone(pipeline_run):
     _, run_dir, *_ = pipeline_run
     over = [*TINY, "distill.init_from=student", "distill.epochs=0", "distill.snn_epochs=1"]
+    over.append("distill.snn_states=50")  # a random subset of the training split
     report = stages.stage_distill(_cfg(over), run_dir)
     tuned = report["snn_finetune"]
+    assert tuned["num_train"] + tuned["num_heldout"] == 50
+    assert report["lineage"]["stages"][-1]["states"] == 50
     assert tuned["config"]["first_layer_scale"] == 7.0 and tuned["config"]["timesteps"] == 4
     assert len(tuned["history"]) == 1
     saved = json.loads((run_dir / "distill.json").read_text())
