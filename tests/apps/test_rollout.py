@@ -90,7 +90,10 @@ def test_the_filter_counts_overrides_of_a_colliding_policy(run_dir):
 def test_clear_errors(run_dir, tmp_path):
     with pytest.raises(ValueError, match="needs source="):
         run_rollout(_cfg(["policy=snn"]), tmp_path)
-    with pytest.raises(ValueError, match="16x16 grid"):
+    from sdqn_torchrl.training import CheckpointMismatchError
+
+    # a network of another grid: refused when it is loaded, naming the opt-in transfer
+    with pytest.raises(CheckpointMismatchError, match="16x16 grid.*model.grid_transfer=true"):
         run_rollout(_cfg([f"source={run_dir}", "policy=ann", "env.layout=large"]), tmp_path)
     with pytest.raises(ValueError, match="planner must be one of"):
         run_rollout(_cfg(["policy=planner", "planner=astar"]), tmp_path)
