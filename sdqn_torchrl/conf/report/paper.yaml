@@ -11,13 +11,14 @@ scales: [1.0, 3.0, 5.0, 7.0]
 
 # fleet size -> run directory, or a list of them newest first (each file from the first
 # directory that has it; job rows merged by policy and shield); null: not run. runs/fleet_*_v2
-# (the 200k-state students, results/fleet_8agv_v2/ and fleet_2agv_v2/ list their commands) are
-# not in git until results/' archive command exists: without them the older folders are read.
+# (the 200k-state students) and runs/fleet_8agv_v5 (the SNN-aware fine-tuned 8-AGV student;
+# results/fleet_8agv_v2/, fleet_2agv_v2/, fleet_8agv_v4/ list their commands) are not in git
+# until results/' archive command exists: without them the older folders are read.
 fleet_runs:
   "1": results/snn_1agv_v8
   "2": [runs/fleet_2agv_v2, results/fleet_2agv]
   "4": results/fleet_4agv
-  "8": [runs/fleet_8agv_v2, results/fleet_8agv]
+  "8": [runs/fleet_8agv_v5, runs/fleet_8agv_v2, results/fleet_8agv]
 
 # the CL figure: unguided DDQN runs (eval.csv of each)
 cl_runs:
