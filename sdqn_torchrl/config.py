@@ -340,7 +340,7 @@ class ReportConfig:
     ``evaluation.json``, ``snn.json``, ``export/``), or a list of them, newest first (each file
     from the first directory that has it; job rows merged by policy and shield), ``null`` = not
     run. ``cl_runs``: entries
-    ``{agvs, cl, eval_csv}``. ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
+    ``{agvs, cl, eval_csv}`` (``eval_csv`` may be a list, the first existing file is read). ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
     paper's own numbers (``table1``, ``table2``, ``table3``), transcribed as data.
     """
 

@@ -228,6 +228,11 @@ def run_dirs(entry: Any) -> list[Path]:
     return [Path(p) for p in entry if p]
 
 
+def _first_file(entry: Any) -> Path | None:
+    """The first existing file of an ``eval_csv`` entry (a path or a list of them, newest first)."""
+    return next((p for p in run_dirs(entry) if p.is_file()), None)
+
+
 def _first_with(dirs: list[Path], *names: str) -> Path | None:
     """The first directory of ``dirs`` holding one of ``names``."""
     return next((d for d in dirs if any((d / n).is_file() for n in names)), None)
@@ -426,8 +431,8 @@ def _section_curves(cfg, out_dir: Path) -> list[str]:
     styles = {1: "--", 10: ":", 40: "-"}
     for run in cfg.cl_runs:
         label = f"{run['agvs']} AGV, CL={run['cl']}"
-        path = Path(run["eval_csv"]) if run.get("eval_csv") else None
-        if path is None or not path.is_file():
+        path = _first_file(run.get("eval_csv"))
+        if path is None:
             body.append([label, NOT_RUN, "-", "-", "-", "-"])
             continue
         rows = read_eval_csv(path)
@@ -443,9 +448,9 @@ def _section_curves(cfg, out_dir: Path) -> list[str]:
     lines += ["## DQN alternatives, 1 AGV (the paper's Fig. 6: CL=10)", ""]
     groups, body = {}, []
     for name, spec in cfg.algorithm_runs.items():
-        path = Path(spec["eval_csv"]) if spec and spec.get("eval_csv") else None
+        path = _first_file(spec.get("eval_csv")) if spec else None
         label = f"{name} (CL={spec.get('cl', '?')})" if spec else name
-        if path is None or not path.is_file():
+        if path is None:
             body.append([label, NOT_RUN, "-", "-", "-", "-"])
             continue
         rows = read_eval_csv(path)

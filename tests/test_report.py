@@ -131,3 +131,22 @@ def test_a_fleet_size_may_read_several_run_directories_newest_first(tmp_path):
     assert "4,444.5" in text and "4,321.5" in text  # the new SNN row, the old ANN row
     assert "5,555.5" not in text
     assert f"`{new / 'shields.json'}`" in text and f"`{old / 'shields.json'}`" in text
+
+
+def test_a_cl_run_may_list_eval_csvs_newest_first(tmp_path):
+    old = tmp_path / "old.csv"
+    old.write_text("frames,completion_degree,action_length\n1000,0.25,nan\n")
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(ReportConfig),
+        {
+            "out_dir": str(tmp_path / "out"),
+            "cl_runs": [
+                {"agvs": 2, "cl": 40, "eval_csv": [str(tmp_path / "missing.csv"), str(old)]},
+                {"agvs": 2, "cl": 1, "eval_csv": [str(tmp_path / "missing.csv")]},
+            ],
+            "paper": _paper_yaml().paper,
+        },
+    )
+    text = build_report(cfg).read_text()
+    assert f"`{old}`" in text  # the first existing file of the list
+    assert "2 AGV, CL=1 | not run" in text

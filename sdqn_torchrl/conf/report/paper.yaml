@@ -24,12 +24,15 @@ fleet_runs:
 cl_runs:
   - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv_eval.csv}
   - {agvs: 1, cl: 1, eval_csv: null}
-  - {agvs: 2, cl: 40, eval_csv: results/training/multi_agv/paper_2agv_eval.csv}
-  - {agvs: 2, cl: 1, eval_csv: null}
-  - {agvs: 4, cl: 40, eval_csv: results/training/multi_agv/paper_4agv_eval.csv}
-  - {agvs: 4, cl: 1, eval_csv: null}
-  - {agvs: 8, cl: 40, eval_csv: results/training/multi_agv/paper_8agv_eval.csv}
-  - {agvs: 8, cl: 1, eval_csv: null}
+  # 2/4/8 AGVs: CL=1 and CL=40 with the same code and frame budget (100,352 frames each;
+  # results/paper_cl/README.md; runs/ is not in git, see fleet_runs). An eval_csv list is read
+  # newest first: without runs/ the CL=40 rows fall back to the older 150k-frame runs.
+  - {agvs: 2, cl: 40, eval_csv: [runs/paper_cl/paper_2agv_cl40/eval.csv, results/training/multi_agv/paper_2agv_eval.csv]}
+  - {agvs: 2, cl: 1, eval_csv: runs/paper_cl/paper_2agv_cl1/eval.csv}
+  - {agvs: 4, cl: 40, eval_csv: [runs/paper_cl/paper_4agv_cl40/eval.csv, results/training/multi_agv/paper_4agv_eval.csv]}
+  - {agvs: 4, cl: 1, eval_csv: runs/paper_cl/paper_4agv_cl1/eval.csv}
+  - {agvs: 8, cl: 40, eval_csv: [runs/paper_cl/paper_8agv_cl40/eval.csv, results/training/multi_agv/paper_8agv_eval.csv]}
+  - {agvs: 8, cl: 1, eval_csv: runs/paper_cl/paper_8agv_cl1/eval.csv}
 
 # the algorithm comparison (the paper: 1 AGV, CL=10)
 algorithm_runs:
