@@ -98,6 +98,10 @@ class ModelConfig:
     name: str = "paper_qnet"
     bias: bool = True
     init: str = "kaiming"  # "default": PyTorch's init (the sparse-input trap, see PaperQNet)
+    # stages (sdqn-eval, sdqn-rollout, ...) may load a network trained on another grid: the
+    # paper network's weights are grid-independent (last pooling = (H/4, W/4), then 1x1 convs),
+    # so e.g. a 16x16 policy runs on `large` (32x32). Off: a grid mismatch is an error
+    grid_transfer: bool = False
 
 
 @dataclass
@@ -147,6 +151,10 @@ class AlgoConfig:
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
     bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
     init_from: str | None = None  # policy.pt to start from (e.g. another fleet size's network)
+    # DAgger on warehouses of several fleet sizes at once (one shared network), e.g. [1, 2, 4, 8];
+    # each size gets an equal share of the agent-states (training/guided.py fleet_mix_envs).
+    # Validation (eval.csv, keep-best) stays on env.num_agvs. []: env.num_agvs only
+    fleet_mix: list[int] = field(default_factory=list)
     # policy-gradient baselines (ppo, a2c)
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.01
@@ -253,12 +261,18 @@ class DistillConfig:
     batch_size: int = 256
     init_from: str = "teacher"  # "student": continue from the run's student.pt
     lr_schedule: str = "constant"  # "cosine": decay lr to 0 over the epochs
+    # forward passes of the distillation epochs: fp32, bf16 autocast, or auto (bf16 where the
+    # hardware has it, see training/precision.py); keep-best and conversion stay fp32
+    precision: str = "fp32"
     # SNN-aware fine-tuning after distillation (training/spiking_finetune.py): epochs of
     # cross-entropy through the converted SNN (cfg.convert's T, k, spike mode); 0 = the paper's
     # recipe (distil, then convert). distill.epochs=0 with init_from=student runs this stage alone.
     snn_epochs: int = 0
     snn_lr: float = 1e-4
     snn_batch_size: int = 128
+    # states of the SNN-aware fine-tuning: a random subset (seed) of the training split, which
+    # costs T forward passes per state; 0 = all of it
+    snn_states: int = 0
 
 
 @dataclass
@@ -350,8 +364,10 @@ class ReportConfig:
     """``sdqn-report``: which run directories feed the paper's tables (``conf/report/*.yaml``).
 
     ``fleet_runs``: fleet size -> run directory (``conversion*.csv``, ``shields.json`` /
-    ``evaluation.json``, ``snn.json``, ``export/``), ``null`` = not run. ``cl_runs``: entries
-    ``{agvs, cl, eval_csv}``. ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
+    ``evaluation.json``, ``snn.json``, ``export/``), or a list of them, newest first (each file
+    from the first directory that has it; job rows merged by policy and shield), ``null`` = not
+    run. ``cl_runs``: entries
+    ``{agvs, cl, eval_csv}`` (``eval_csv`` may be a list, the first existing file is read). ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
     paper's own numbers (``table1``, ``table2``, ``table3``), transcribed as data.
     """
 

@@ -230,18 +230,21 @@ class _GridNet(nn.Module):
         flat, lead = self._flatten_input(x)
         return self._run(self.net, flat).float().reshape(*lead, -1)
 
-    def channels_last_(self, weights: bool = True) -> _GridNet:
+    def channels_last_(self, enabled: bool = True, weights: bool = True) -> _GridNet:
         """Feed inputs (and, with ``weights``, store weights) in ``channels_last``: ~1.3x faster
         fp32 convs on CPU, ~1.8x in bf16 (oneDNN's native layout;
         ``benchmarks/bench_training.py``).
 
         In bf16 the weights are cast into the input's layout at every call anyway, so
         ``weights=False`` costs nothing there and keeps the fp32 master weights contiguous (what
-        torch.distributed's gloo backend can send).
+        torch.distributed's gloo backend can send). ``enabled=False`` returns to the contiguous
+        layout.
         """
-        if weights:
+        if not enabled:
+            self.to(memory_format=torch.contiguous_format)
+        elif weights:
             self.to(memory_format=torch.channels_last)
-        self._channels_last = True
+        self._channels_last = bool(enabled)
         return self
 
     def set_precision(self, precision: str) -> _GridNet:

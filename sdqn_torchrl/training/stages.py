@@ -73,14 +73,11 @@ def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
     if not isinstance(payload, dict) or "state_dict" not in payload:
         raise CheckpointMismatchError(f"{str(path)!r} is not a policy file written by sdqn-torchrl")
     arch = payload.get("architecture", {})
+    grid = _grid_for(cfg, path, tuple(arch.get("grid_shape", (16, 16))))
     if arch.get("class") == "PaperQNet":
-        net = PaperQNet(
-            arch["in_channels"], arch["num_actions"], arch["grid_shape"], bias=arch["bias"]
-        )
+        net = PaperQNet(arch["in_channels"], arch["num_actions"], grid, bias=arch["bias"])
     else:
-        net = build_qnet(
-            cfg, observation_channels(cfg), cfg.env.num_actions, arch.get("grid_shape", (16, 16))
-        )
+        net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, grid)
     expected = {"in_channels": observation_channels(cfg), "num_actions": cfg.env.num_actions}
     diffs = [
         f"{k}: file {arch.get(k)!r} vs config {v!r}"
@@ -94,6 +91,26 @@ def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
         )
     net.load_state_dict(payload["state_dict"])
     return net.to(cfg.device).eval()
+
+
+def _grid_for(cfg: Any, path: Path, file_grid: tuple[int, ...]) -> tuple[int, int]:
+    """The grid to build a saved network on: its own, or with ``model.grid_transfer`` the
+    layout's (the paper network's weights do not depend on the grid: its last pooling averages
+    over ``(H/4, W/4)``, and its two last layers are 1x1 convolutions)."""
+    from sdqn_torchrl.envs.layout import WarehouseLayout
+
+    grid = tuple(int(v) for v in WarehouseLayout.load(cfg.env.layout).shape)
+    file_grid = tuple(int(v) for v in file_grid)
+    if file_grid == grid:
+        return grid
+    if not getattr(cfg.model, "grid_transfer", False):
+        raise CheckpointMismatchError(
+            f"{str(path)!r} was trained on a {file_grid[0]}x{file_grid[1]} grid, but the layout "
+            f"{cfg.env.layout!r} is {grid[0]}x{grid[1]}. Use the layout it was trained on, or "
+            "pass model.grid_transfer=true to run the same weights on this grid (a transfer: "
+            "its last pooling then averages over a larger map it never saw)"
+        )
+    return grid
 
 
 def load_dataset_split(cfg: Any, run_dir: Path) -> tuple[TensorDictBase, TensorDictBase]:
@@ -191,6 +208,9 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         )
     stages: list[dict] = []
     if cfg.distill.epochs > 0:
+        from sdqn_torchrl.training.precision import resolve_precision
+
+        precision = resolve_precision(getattr(cfg.distill, "precision", "fp32"), cfg.device)
         student, report = distill(
             teacher,
             train["observation"],
@@ -203,6 +223,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             batch_size=cfg.distill.batch_size,
             seed=cfg.seed,
             device=cfg.device,
+            precision=precision,
             progress=cfg.progress,
         )
         stages.append(
@@ -213,6 +234,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "lr": float(cfg.distill.lr),
                 "lr_schedule": cfg.distill.lr_schedule,
                 "batch_size": int(cfg.distill.batch_size),
+                "precision": precision,
                 "kept_epoch": int(report["best_epoch"]),
                 "changed_weights": bool(report["best_epoch"] > 0),
             }
@@ -227,10 +249,11 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     if cfg.distill.snn_epochs > 0:
         from sdqn_torchrl.training.spiking_finetune import spiking_finetune
 
+        snn_train = _subset(train, int(getattr(cfg.distill, "snn_states", 0)), cfg.seed)
         student, report["snn_finetune"] = spiking_finetune(
             student.train(),
-            train["observation"],
-            train["q_values"].reshape(-1, train["q_values"].shape[-1]).argmax(-1),
+            snn_train["observation"],
+            snn_train["q_values"].reshape(-1, snn_train["q_values"].shape[-1]).argmax(-1),
             timesteps=cfg.convert.timesteps,
             first_layer_scale=cfg.convert.first_layer_scale,
             spike_mode=cfg.convert.spike_mode,
@@ -252,6 +275,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "timesteps": int(cfg.convert.timesteps),
                 "first_layer_scale": float(cfg.convert.first_layer_scale),
                 "spike_mode": cfg.convert.spike_mode,
+                "states": len(snn_train),
                 "kept_epoch": kept,
                 # keep-best returns epoch 0 (its input) when no epoch improved: rejected
                 "accepted": kept > 0,
@@ -276,6 +300,15 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     )
     atomic_write_json(run_dir / "distill.json", report, default=float)
     return report
+
+
+def _subset(data: TensorDictBase, n: int, seed: int) -> TensorDictBase:
+    """``n`` states of ``data`` drawn without replacement (seeded; all of them for ``n <= 0``
+    or ``n >= len(data)``), in their stored order."""
+    if n <= 0 or n >= len(data):
+        return data
+    idx = torch.randperm(len(data), generator=torch.Generator().manual_seed(int(seed)))[:n]
+    return data[idx.sort().values]
 
 
 def describe_lineage(lineage: dict | None, depth: int = 0) -> str:

@@ -10,23 +10,27 @@ out_dir: results/paper
 timesteps: 4
 scales: [1.0, 3.0, 5.0, 7.0]
 
-# fleet size -> run directory (null: not run)
+# fleet size -> results folder, or a list of them newest first (each file from the first
+# folder that has it; job rows merged by policy and shield); null: not run. fleet_*_v2: the
+# 200k-state students; fleet_8agv_v4/v5: the SNN-aware fine-tuned 8-AGV student.
 fleet_runs:
   "1": results/protocol_1agv  # student 7 re-measured under the evaluation protocol
-  "2": results/fleet_2agv
+  "2": [results/fleet_2agv_v2, results/fleet_2agv]
   "4": results/fleet_4agv
-  "8": results/fleet_8agv
+  "8": [results/fleet_8agv_v4/v5, results/fleet_8agv_v2, results/fleet_8agv]
 
 # the CL figure: unguided DDQN runs (eval.csv of each)
 cl_runs:
   - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv/eval.csv}
   - {agvs: 1, cl: 1, eval_csv: null}
-  - {agvs: 2, cl: 40, eval_csv: results/training/multi_agv/paper_2agv/eval.csv}
-  - {agvs: 2, cl: 1, eval_csv: null}
-  - {agvs: 4, cl: 40, eval_csv: results/training/multi_agv/paper_4agv/eval.csv}
-  - {agvs: 4, cl: 1, eval_csv: null}
-  - {agvs: 8, cl: 40, eval_csv: results/training/multi_agv/paper_8agv/eval.csv}
-  - {agvs: 8, cl: 1, eval_csv: null}
+  # 2/4/8 AGVs: CL=1 and CL=40 with the same code and frame budget (100,352 frames each;
+  # results/paper_cl/README.md). An eval_csv list is read newest first.
+  - {agvs: 2, cl: 40, eval_csv: [results/paper_cl/paper_2agv_cl40/eval.csv, results/training/multi_agv/paper_2agv/eval.csv]}
+  - {agvs: 2, cl: 1, eval_csv: results/paper_cl/paper_2agv_cl1/eval.csv}
+  - {agvs: 4, cl: 40, eval_csv: [results/paper_cl/paper_4agv_cl40/eval.csv, results/training/multi_agv/paper_4agv/eval.csv]}
+  - {agvs: 4, cl: 1, eval_csv: results/paper_cl/paper_4agv_cl1/eval.csv}
+  - {agvs: 8, cl: 40, eval_csv: [results/paper_cl/paper_8agv_cl40/eval.csv, results/training/multi_agv/paper_8agv/eval.csv]}
+  - {agvs: 8, cl: 1, eval_csv: results/paper_cl/paper_8agv_cl1/eval.csv}
 
 # the algorithm comparison (the paper: 1 AGV, CL=10)
 algorithm_runs:
