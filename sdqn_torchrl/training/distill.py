@@ -10,7 +10,6 @@ wants. The price: the student keeps the teacher's ranking of the best action onl
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import logging
 import math
@@ -85,12 +84,10 @@ def cross_entropy_epoch(
     optimizer: torch.optim.Optimizer,
     device: torch.device,
     scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
-    autocast_dtype: torch.dtype | None = None,
 ) -> tuple[float, int]:
     """One pass of hard-label cross-entropy over ``obs[order]`` in minibatches.
 
-    ``autocast_dtype`` (e.g. ``torch.bfloat16``) runs the forward pass under ``torch.autocast``;
-    the loss is computed in fp32 and the weights stay fp32.
+    The loss is computed in fp32 whatever dtype ``logits_fn`` computes in.
 
     Returns the summed loss (x batch sizes) and the number of correct argmaxes.
     """
@@ -98,8 +95,7 @@ def cross_entropy_epoch(
     for batch in order.split(int(batch_size)):
         x = obs[batch].to(device, torch.get_default_dtype())
         y = labels[batch].to(device)
-        with _autocast(device, autocast_dtype):
-            logits = logits_fn(x)
+        logits = logits_fn(x)
         loss = nn.functional.cross_entropy(logits.float(), y)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -109,12 +105,6 @@ def cross_entropy_epoch(
         loss_sum += float(loss.detach()) * batch.numel()
         correct += int((logits.detach().argmax(-1) == y).sum())
     return loss_sum, correct
-
-
-def _autocast(device: torch.device, dtype: torch.dtype | None):
-    if dtype is None:
-        return contextlib.nullcontext()
-    return torch.autocast(torch.device(device).type, dtype=dtype)
 
 
 def _batched(net: nn.Module, obs: torch.Tensor, batch_size: int, device) -> torch.Tensor:
@@ -171,8 +161,9 @@ def distill(
             such epoch, and the initial weights count as epoch 0).
         seed: the split and the minibatch order (the global RNG is not touched).
         device: where the student trains (default: the teacher's device).
-        precision: ``"fp32"`` or ``"bf16"``: the training forward passes run under bf16
-            autocast (fp32 master weights, fp32 loss; ~2-3x faster on a CPU with AMX or
+        precision: ``"fp32"`` or ``"bf16"``: the training forward passes run in bf16 through
+            the student's own ``set_precision`` (a ``PaperQNet`` / ``DuelingQNet``; fp32 master
+            weights, fp32 loss; ~2-3x faster on a CPU with AMX or
             AVX-512-BF16, see ``sdqn_torchrl.training.precision``). The held-out agreement
             (hence keep-best) is always measured in fp32, the precision the student is
             converted in.
@@ -217,7 +208,6 @@ def distill(
             f"precision must be 'fp32' or 'bf16' (resolve 'auto' with "
             f"sdqn_torchrl.training.precision.resolve_precision), got {precision!r}"
         )
-    autocast_dtype = torch.bfloat16 if precision == "bf16" else None
 
     nd = _event_ndim(teacher)
     if observations.dim() < nd + 1:
@@ -249,11 +239,17 @@ def distill(
 
     student = bias_free_copy(teacher) if student is None else student
     student = student.to(device)
+    low_precision = precision != "fp32"
+    if low_precision and not hasattr(student, "set_precision"):
+        raise ValueError(
+            f"precision={precision!r} needs a student with set_precision (PaperQNet, DuelingQNet), "
+            f"got {type(student).__name__}: use precision='fp32'"
+        )
     # bf16 convolutions are ~2x faster again in oneDNN's native channels-last layout; the
-    # student is returned in the contiguous layout it came in
-    channels_last = autocast_dtype is not None and hasattr(student, "channels_last_")
+    # student is returned in the layout and precision it came in
     was_channels_last = bool(getattr(student, "_channels_last", False))
-    if channels_last:
+    was_precision = getattr(student, "precision", "fp32")
+    if low_precision:
         student.channels_last_()
     optimizer = torch.optim.Adam(student.parameters(), lr=lr, weight_decay=weight_decay)
     steps_per_epoch = math.ceil(train_idx.numel() / int(batch_size))
@@ -278,9 +274,13 @@ def distill(
         start = time.perf_counter()
         student.train()
         order = train_idx[torch.randperm(train_idx.numel(), generator=generator)]
+        if low_precision:
+            student.set_precision(precision)
         loss_sum, correct = cross_entropy_epoch(
-            student, obs, labels, order, batch_size, optimizer, device, scheduler, autocast_dtype
+            student, obs, labels, order, batch_size, optimizer, device, scheduler
         )
+        if low_precision:
+            student.set_precision("fp32")  # keep-best reads the fp32 agreement
         heldout_loss, agreement = evaluate()
         history.append(
             {
@@ -308,8 +308,8 @@ def distill(
             history[-1]["seconds"],
         )
 
-    if channels_last:
-        student.channels_last_(was_channels_last)
+    if low_precision:
+        student.channels_last_(was_channels_last).set_precision(was_precision)
     if keep_best:
         student.load_state_dict(best[2])
         best_epoch, final_agreement = best[1], best[0]
