@@ -14,11 +14,18 @@ __all__ = ["WarehouseLayout", "LayoutError", "AISLE", "POD", "STATION", "WALL", 
 
 AISLE, POD, STATION, WALL = 0, 1, 2, 3
 #: Map characters. ``@`` is an aisle cell that is also an AGV start cell (AGV ``i`` starts on the
-#: ``i``-th ``@`` in reading order). Lines starting with ``#`` followed by a space, and blank
-#: lines, are comments.
+#: ``i``-th ``@`` in reading order). Blank lines are skipped. Comment lines come before the
+#: map: they start with ``#`` followed by a space and hold some character that is no map
+#: character (a word); any other line is a grid row, so a wall followed by a mistyped space
+#: (``# P.P.#``) is an error naming the cell, never a row silently dropped as a comment.
 LEGEND = {".": AISLE, "@": AISLE, "P": POD, "S": STATION, "#": WALL}
 _CELL_NAMES = {AISLE: "aisle", POD: "pod storage spot", STATION: "picking station", WALL: "wall"}
 _UNREACHABLE = 1 << 30
+
+
+def _is_comment(line: str) -> bool:
+    """A header comment: ``# `` and some character that is no map character (not a grid row)."""
+    return line.startswith("# ") and bool(set(line) - set(LEGEND) - {" "})
 
 
 class LayoutError(ValueError):
@@ -66,11 +73,14 @@ class WarehouseLayout:
     @classmethod
     def from_ascii(cls, text: str, name: str = "custom", validate: bool = True) -> WarehouseLayout:
         """Parse a map (see :data:`LEGEND`); raises :class:`LayoutError` naming the bad row/cell."""
-        numbered = [
-            (number, line.strip())
-            for number, line in enumerate(text.splitlines(), start=1)
-            if line.strip() and not line.strip().startswith("# ")
-        ]
+        numbered: list[tuple[int, str]] = []
+        for number, line in enumerate(text.splitlines(), start=1):
+            line = line.strip()
+            if not line:
+                continue
+            if not numbered and _is_comment(line):
+                continue
+            numbered.append((number, line))
         if not numbered:
             raise LayoutError(f"layout {name!r} is empty: give one line of cells per grid row")
         rows = [row for _, row in numbered]
@@ -94,6 +104,7 @@ class WarehouseLayout:
                         f"layout {name!r}: unknown character {ch!r} at {where}, column {c}; "
                         f"allowed: {', '.join(repr(k) for k in LEGEND)} (legend: . aisle, @ AGV "
                         f"start, P pod spot, S picking station, # wall)"
+                        + ("; comment lines ('# ' and text) go before the map" if ch == " " else "")
                     )
                 codes.append(LEGEND[ch])
                 if ch == "@":

@@ -47,6 +47,27 @@ def test_bad_layouts_name_the_problem(text, match):
         WarehouseLayout.from_ascii(text)
 
 
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        # a wall then a mistyped space reads like a comment ("# "): it is a grid row, never dropped
+        ("#######\n#.....#\n# P.P.#\n#.....#\n#SSS#S#\n#######", r"' ' at row 2, column 1"),
+        ("#####\n#...#\n# P.#\n#@P.#\n#...#\n#SS##\n#####", r"' ' at row 2, column 1"),
+        ("# ..@.P.S\n#.......#", r"' ' at row 0, column 1.*comment lines"),  # no word: a row
+        ("@.S\n# a comment inside the map\n.P.\n", r"unknown character 'a' at row 1 \(line 2\)"),
+    ],
+)
+def test_a_row_is_never_dropped_as_a_comment(text, match):
+    with pytest.raises(LayoutError, match=match):
+        WarehouseLayout.from_ascii(text)
+
+
+def test_header_comments_are_skipped():
+    text = "# my warehouse: 1 pod, 1 station\n\n# legend as usual\n@.S\n.P.\n"
+    layout = WarehouseLayout.from_ascii(text)
+    assert layout.shape == (2, 3) and layout.num_pods == 1
+
+
 def test_loaded_route_is_required():
     # the pod is reachable unloaded (under pod P at (0,2)) but a loaded AGV cannot leave it:
     # its only neighbours are pods and a wall
