@@ -54,7 +54,7 @@ def test_bad_layouts_name_the_problem(text, match):
         ("#######\n#.....#\n# P.P.#\n#.....#\n#SSS#S#\n#######", r"' ' at row 2, column 1"),
         ("#####\n#...#\n# P.#\n#@P.#\n#...#\n#SS##\n#####", r"' ' at row 2, column 1"),
         ("# ..@.P.S\n#.......#", r"' ' at row 0, column 1.*comment lines"),  # no word: a row
-        ("@.S\n# a comment inside the map\n.P.\n", r"unknown character 'a' at row 1 \(line 2\)"),
+        ("@.S\n# a comment inside the map\n.P.\n", r"not rectangular: row 1"),
     ],
 )
 def test_a_row_is_never_dropped_as_a_comment(text, match):
