@@ -273,6 +273,10 @@ class DistillConfig:
     # states of the SNN-aware fine-tuning: a random subset (seed) of the training split, which
     # costs T forward passes per state; 0 = all of it
     snn_states: int = 0
+    # the internal held-out 10% of the training split (keep-best of both stages): "state"
+    # (single states, near-copies of training states) or "episode" (whole training episodes:
+    # an estimate of the agreement on unseen episodes; the run's held-out split stays untouched)
+    holdout_by: str = "state"
 
 
 @dataclass

@@ -60,18 +60,51 @@ def _module_device(net: nn.Module) -> torch.device:
 
 
 def holdout_split(
-    n: int, fraction: float, generator: torch.Generator
+    n: int,
+    fraction: float,
+    generator: torch.Generator,
+    groups: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
     """Random ``(train, evaluation, num_heldout)`` index split of ``n`` states.
 
     At least one state on each side when ``fraction > 0``; with ``fraction == 0`` the evaluation
-    indices are the training ones.
+    indices are the training ones. With ``groups`` (one id per state, e.g. its episode) whole
+    groups go to one side: ``round(fraction x groups)`` of them (at least one, and one left to
+    train on) are held out, so the held-out agreement measures states of trajectories the student
+    never saw instead of near-copies of its training states (consecutive states of one episode
+    differ by one move).
+
+    Examples:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> episodes = torch.tensor([0, 0, 0, 1, 1, 2, 2, 2, 3, 3])
+        >>> train, held, n = holdout_split(10, 0.25, g, groups=episodes)
+        >>> bool(set(episodes[train].tolist()).isdisjoint(episodes[held].tolist())), n == len(held)
+        (True, True)
     """
-    perm = torch.randperm(n, generator=generator)
-    n_heldout = int(round(n * fraction))
+    if groups is None:
+        perm = torch.randperm(n, generator=generator)
+        n_heldout = int(round(n * fraction))
+        if fraction > 0:
+            n_heldout = min(max(n_heldout, 1), n - 1)
+        heldout_idx, train_idx = perm[:n_heldout], perm[n_heldout:]
+        return train_idx, (heldout_idx if n_heldout else train_idx), n_heldout
+    groups = groups.reshape(-1)
+    if groups.numel() != n:
+        raise ValueError(f"groups has {groups.numel()} ids for {n} states; pass one per state")
+    ids, inverse = torch.unique(groups, return_inverse=True)
+    if fraction > 0 and ids.numel() < 2:
+        raise ValueError(
+            f"a held-out split by group needs at least 2 groups (episodes), got {ids.numel()}: "
+            "collect more episodes or split by state"
+        )
+    n_groups = int(round(ids.numel() * fraction))
     if fraction > 0:
-        n_heldout = min(max(n_heldout, 1), n - 1)
-    heldout_idx, train_idx = perm[:n_heldout], perm[n_heldout:]
+        n_groups = min(max(n_groups, 1), ids.numel() - 1)
+    held_groups = torch.zeros(ids.numel(), dtype=torch.bool)
+    held_groups[torch.randperm(ids.numel(), generator=generator)[:n_groups]] = True
+    held = held_groups[inverse]
+    heldout_idx, train_idx = held.nonzero().squeeze(1), (~held).nonzero().squeeze(1)
+    n_heldout = int(heldout_idx.numel())
     return train_idx, (heldout_idx if n_heldout else train_idx), n_heldout
 
 
@@ -131,6 +164,7 @@ def distill(
     weight_decay: float = 0.0,
     lr_schedule: str = "constant",
     holdout_fraction: float = 0.1,
+    holdout_groups: torch.Tensor | None = None,
     keep_best: bool = True,
     seed: int = 0,
     device: str | torch.device | None = None,
@@ -157,6 +191,10 @@ def distill(
             steps: the last epochs fit the teacher's close calls that a constant rate jitters).
         holdout_fraction: share of states held out to measure teacher/student agreement
             (0 to train on everything; the report then uses the training states).
+        holdout_groups: one group id per state (e.g. its episode, any leading dims like the
+            observations'): the held-out share is then whole groups (see :func:`holdout_split`),
+            an estimate of the agreement on unseen episodes rather than on neighbours of
+            training states. Default: held-out states drawn one by one.
         keep_best: return the weights of the epoch with the best held-out agreement (the first
             such epoch, and the initial weights count as epoch 0).
         seed: the split and the minibatch order (the global RNG is not touched).
@@ -235,7 +273,16 @@ def distill(
     num_actions = teacher_q.shape[-1]
 
     generator = torch.Generator().manual_seed(int(seed))
-    train_idx, eval_idx, n_heldout = holdout_split(n, holdout_fraction, generator)
+    if holdout_groups is not None:
+        holdout_groups = torch.as_tensor(holdout_groups).reshape(-1)
+        if holdout_groups.numel() != n:
+            raise ValueError(
+                f"holdout_groups has {holdout_groups.numel()} ids for {n} states; pass one id "
+                "per state, in the observations' order"
+            )
+    train_idx, eval_idx, n_heldout = holdout_split(
+        n, holdout_fraction, generator, groups=holdout_groups
+    )
 
     student = bias_free_copy(teacher) if student is None else student
     student = student.to(device)
@@ -332,6 +379,7 @@ def distill(
             "weight_decay": weight_decay,
             "lr_schedule": lr_schedule,
             "holdout_fraction": holdout_fraction,
+            "holdout_by": "state" if holdout_groups is None else "group",
             "keep_best": keep_best,
             "seed": int(seed),
             "device": str(device),

@@ -70,6 +70,7 @@ def spiking_finetune(
     batch_size: int = 128,
     lr: float = 1e-4,
     holdout_fraction: float = 0.1,
+    holdout_groups: torch.Tensor | None = None,
     seed: int = 0,
     device: str | torch.device | None = None,
     progress: bool = True,
@@ -87,6 +88,8 @@ def spiking_finetune(
         lr: Adam learning rate.
         holdout_fraction: share of states held out to measure SNN/teacher agreement, which
             selects the returned epoch (the converted input student counts as epoch 0).
+        holdout_groups: one group id per state (e.g. its episode): hold out whole groups
+            (see ``sdqn_torchrl.training.distill.holdout_split``). Default: single states.
         seed: split and minibatch order (the global RNG is not touched).
         device: where to train (default: the student's device).
         progress: tqdm bar over epochs.
@@ -143,7 +146,17 @@ def spiking_finetune(
     snn.requires_grad_(True)
 
     generator = torch.Generator().manual_seed(int(seed))
-    train_idx, eval_idx, n_heldout = holdout_split(n, holdout_fraction, generator)
+    if holdout_groups is not None and torch.as_tensor(holdout_groups).numel() != n:
+        raise ValueError(
+            f"holdout_groups has {torch.as_tensor(holdout_groups).numel()} ids for {n} states; "
+            "pass one id per state"
+        )
+    train_idx, eval_idx, n_heldout = holdout_split(
+        n,
+        holdout_fraction,
+        generator,
+        groups=None if holdout_groups is None else torch.as_tensor(holdout_groups),
+    )
     eval_obs, eval_labels = obs[eval_idx], labels[eval_idx]
 
     def agreement() -> float:
@@ -209,6 +222,7 @@ def spiking_finetune(
             "batch_size": int(batch_size),
             "lr": lr,
             "holdout_fraction": holdout_fraction,
+            "holdout_by": "state" if holdout_groups is None else "group",
             "seed": int(seed),
             "device": str(device),
         },

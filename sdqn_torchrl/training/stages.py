@@ -206,6 +206,13 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         raise ValueError(
             f"distill.init_from must be 'teacher' or 'student', got {cfg.distill.init_from!r}"
         )
+    holdout_by = getattr(cfg.distill, "holdout_by", "state")
+    if holdout_by not in ("state", "episode"):
+        raise ValueError(f"distill.holdout_by must be 'state' or 'episode', got {holdout_by!r}")
+
+    def groups(data: TensorDictBase) -> torch.Tensor | None:
+        return data["episode"] if holdout_by == "episode" else None
+
     stages: list[dict] = []
     if cfg.distill.epochs > 0:
         from sdqn_torchrl.training.precision import resolve_precision
@@ -217,6 +224,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             student=student,
             teacher_q=train["q_values"],
             holdout_fraction=0.1,
+            holdout_groups=groups(train),
             epochs=cfg.distill.epochs,
             lr=cfg.distill.lr,
             lr_schedule=cfg.distill.lr_schedule,
@@ -235,6 +243,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "lr_schedule": cfg.distill.lr_schedule,
                 "batch_size": int(cfg.distill.batch_size),
                 "precision": precision,
+                "holdout_by": holdout_by,
                 "kept_epoch": int(report["best_epoch"]),
                 "changed_weights": bool(report["best_epoch"] > 0),
             }
@@ -262,6 +271,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             lr=cfg.distill.snn_lr,
             batch_size=cfg.distill.snn_batch_size,
             holdout_fraction=0.1,
+            holdout_groups=groups(snn_train),
             seed=cfg.seed,
             device=cfg.device,
             progress=cfg.progress,
@@ -276,6 +286,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "first_layer_scale": float(cfg.convert.first_layer_scale),
                 "spike_mode": cfg.convert.spike_mode,
                 "states": len(snn_train),
+                "holdout_by": holdout_by,
                 "kept_epoch": kept,
                 # keep-best returns epoch 0 (its input) when no epoch improved: rejected
                 "accepted": kept > 0,

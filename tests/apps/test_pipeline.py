@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from sdqn_torchrl.apps._hydra import CONFIG_PATH
 from sdqn_torchrl.apps.stages import run_pipeline
 from sdqn_torchrl.training import stages
+from sdqn_torchrl.training.distill import holdout_split
 
 TINY = [
     "experiment=quickstart",
@@ -195,6 +197,23 @@ def test_snn_aware_finetuning_stage_alone(pipeline_run):
     assert "| SNN-aware fine-tuning | teacher/SNN final agreement" in stages.summary_table(run_dir)
     with pytest.raises(ValueError, match="distill.epochs=0 skips distillation"):
         stages.stage_distill(_cfg([*TINY, "distill.epochs=0"]), run_dir)
+
+
+def test_internal_holdout_by_episode(pipeline_run):
+    _, run_dir, *_ = pipeline_run
+    over = [*TINY, "distill.init_from=student", "distill.holdout_by=episode"]
+    report = stages.stage_distill(_cfg([*over, "distill.snn_epochs=1"]), run_dir)
+    train, _ = stages.load_dataset_split(_cfg(TINY), run_dir)
+    episodes = train["episode"]
+    # the internal held-out share of both stages is whole training episodes (10% of them)
+    generator = torch.Generator().manual_seed(int(_cfg(TINY).seed))  # distill's split seed
+    _, held, n_held = holdout_split(len(train), 0.1, generator, groups=episodes)
+    assert report["config"]["holdout_by"] == "group" and report["num_heldout"] == n_held
+    assert torch.isin(episodes, episodes[held]).sum() == n_held
+    assert report["snn_finetune"]["config"]["holdout_by"] == "group"
+    assert [st["holdout_by"] for st in report["lineage"]["stages"]] == ["episode", "episode"]
+    with pytest.raises(ValueError, match="distill.holdout_by must be"):
+        stages.stage_distill(_cfg([*TINY, "distill.holdout_by=job"]), run_dir)
 
 
 def test_a_dataset_collected_differently_is_not_reused(pipeline_run):

@@ -196,3 +196,38 @@ def test_bf16_precision_trains_and_keeps_fp32_weights():
     assert report["history"][0]["train_loss"] != fp32["history"][0]["train_loss"]
     with pytest.raises(ValueError, match="precision must be"):
         distill(teacher, states, precision="fp16", **kwargs)
+
+
+def test_holdout_split_by_group_keeps_whole_groups_apart():
+    from sdqn_torchrl.training.distill import holdout_split
+
+    groups = torch.arange(20).repeat_interleave(torch.arange(1, 21))  # 20 episodes, 210 states
+    train, held, n_held = holdout_split(210, 0.1, torch.Generator().manual_seed(0), groups=groups)
+    train_groups, held_groups = set(groups[train].tolist()), set(groups[held].tolist())
+    assert train_groups.isdisjoint(held_groups) and len(held_groups) == 2  # 10% of 20 episodes
+    assert n_held == held.numel() and train.numel() + n_held == 210
+    assert sorted(torch.cat([train, held]).tolist()) == list(range(210))  # a partition
+    # at least one group held out and one left to train on
+    _, held, _ = holdout_split(210, 0.001, torch.Generator().manual_seed(0), groups=groups)
+    assert len(set(groups[held].tolist())) == 1
+    two = torch.tensor([5, 5, 9])
+    train, held, _ = holdout_split(3, 0.9, torch.Generator().manual_seed(0), groups=two)
+    assert set(two[train].tolist()) and set(two[held].tolist())
+    with pytest.raises(ValueError, match="at least 2 groups"):
+        holdout_split(3, 0.1, torch.Generator(), groups=torch.zeros(3, dtype=torch.long))
+    with pytest.raises(ValueError, match="one per state"):
+        holdout_split(3, 0.1, torch.Generator(), groups=torch.arange(4))
+
+
+def test_distill_holds_out_whole_episodes():
+    states = sparse_states(120)
+    episodes = torch.arange(12).repeat_interleave(10)
+    teacher = biased_teacher(states)
+    kwargs = dict(epochs=1, batch_size=32, holdout_fraction=0.25, progress=False)
+    _, report = distill(teacher, states, holdout_groups=episodes, **kwargs)
+    assert report["config"]["holdout_by"] == "group"
+    assert report["num_heldout"] == 30  # 3 of the 12 episodes, whole
+    _, by_state = distill(teacher, states, **kwargs)
+    assert by_state["config"]["holdout_by"] == "state"
+    with pytest.raises(ValueError, match="holdout_groups has 10 ids for 120 states"):
+        distill(teacher, states, holdout_groups=torch.arange(10), **kwargs)

@@ -102,3 +102,17 @@ def test_each_epoch_is_logged(problem, caplog):
         spiking_finetune(copy.deepcopy(student), states[:32], labels[:32], epochs=1, progress=False)
     lines = [r.getMessage() for r in caplog.records if r.name == name]
     assert len(lines) == 1 and lines[0].startswith("snn-finetune epoch 1/1")
+
+
+def test_holds_out_whole_episodes(problem):
+    states, labels, student = problem
+    episodes = torch.arange(16).repeat_interleave(8)  # 128 states
+    kwargs = dict(epochs=1, holdout_fraction=0.25, progress=False, **SETTINGS)
+    _, report = spiking_finetune(
+        copy.deepcopy(student), states, labels, holdout_groups=episodes, **kwargs
+    )
+    assert report["num_heldout"] == 32 and report["config"]["holdout_by"] == "group"
+    with pytest.raises(ValueError, match="holdout_groups has 3 ids for 128 states"):
+        spiking_finetune(
+            copy.deepcopy(student), states, labels, holdout_groups=torch.arange(3), **kwargs
+        )
