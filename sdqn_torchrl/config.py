@@ -198,7 +198,7 @@ class EvalConfig:
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
-    output_suffix: str = ""  # sdqn-eval / evaluate stage writes evaluation<suffix>.json
+    output_suffix: str = ""  # sdqn-eval writes evaluation<suffix>.json / shields<suffix>.json, .md
 
 
 @dataclass
@@ -342,6 +342,11 @@ class TrainConfig:
     export: ExportConfig = field(default_factory=ExportConfig)
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     source: str | None = None  # run directory holding an earlier stage's artefacts
+    # which trained ANN of source= every stage reads (collect, distill, convert, sdqn-eval,
+    # export, sdqn-rollout): "best" = policy_best.pt (selected on the validation jobs), "last" =
+    # policy.pt (the weights at the end of training), "auto" = policy_best.pt when the run has
+    # it, else policy.pt (archived results folders hold only a policy.pt: the selected weights)
+    source_checkpoint: str = "auto"
     policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"; sdqn-rollout also "planner"
     planner: str = "shortest_path"  # sdqn-rollout policy=planner: shortest_path|pibt|token_passing
     experiment: str = "custom"

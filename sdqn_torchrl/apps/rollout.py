@@ -1,8 +1,9 @@
 """``sdqn-rollout``: watch a policy drive one job; writes a GIF (and an MP4), a PNG frame (Hydra app).
 
 The same overrides as every other app. ``policy=planner`` needs no run directory (``planner=
-shortest_path|pibt|token_passing``); ``policy=ann|student|snn`` reads ``policy.pt`` /
-``student.pt`` / ``snn.json`` from ``source=<run dir>`` (pass the run's ``experiment=`` as for
+shortest_path|pibt|token_passing``); ``policy=ann|student|snn`` reads the trained ANN
+(``source_checkpoint``: ``policy_best.pt`` when present, else ``policy.pt``) / ``student.pt`` /
+``snn.json`` from ``source=<run dir>`` (pass the run's ``experiment=`` as for
 ``sdqn-eval``). ``rollout.safety_filter`` (default: as ``sdqn-eval``, on for the student and the
 SNN) and ``eval.safety_fallback=stay|best_safe`` choose the action check.
 
@@ -51,7 +52,7 @@ def build_policy(cfg: DictConfig, layout):
 
     from sdqn_torchrl.modules.snn import to_spiking_policy
     from sdqn_torchrl.training.dqn import make_qvalue_actor
-    from sdqn_torchrl.training.stages import load_qnet, load_snn
+    from sdqn_torchrl.training.stages import load_qnet, load_snn, trained_ann_path
 
     if not cfg.source:
         raise ValueError(
@@ -61,7 +62,8 @@ def build_policy(cfg: DictConfig, layout):
     run_dir = Path(cfg.source).resolve()
     if not run_dir.is_dir():
         raise ValueError(f"source={cfg.source!r} is not a directory")
-    file = "student.pt" if name == "student" else "policy.pt"
+    # ann / snn: the trained ANN of source_checkpoint (default: the validation-selected one)
+    file = "student.pt" if name == "student" else trained_ann_path(cfg, run_dir).name
     net = load_qnet(cfg, run_dir / file)
     grid = tuple(getattr(net, "grid_shape", layout.shape))
     if grid != tuple(layout.shape):

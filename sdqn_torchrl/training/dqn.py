@@ -70,6 +70,7 @@ __all__ = [
     "make_adam",
     "dqn_update",
     "train_dqn",
+    "sync_target",
 ]
 
 OBS = ("agents", "observation")
@@ -395,6 +396,19 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
                 run_state["phase"] = "rl"
                 # the pretrained greedy policy explores little: start epsilon low
                 egreedy.eps.fill_(min(eps_start, 0.1))
+                # the target network was built from the weights before behaviour cloning:
+                # bootstrap the fine-tuning from the cloned network, not from its random init
+                sync_target(target_updater)
+        elif (
+            getattr(algo, "init_from", None)
+            and not run_state["eval_rows"]
+            and algo.total_frames > run_state["frames"]
+        ):
+            # fine-tuning an existing network: score it on the validation jobs first, so
+            # policy_best.pt starts as that network and fine-tuning can only replace it by a
+            # better one (keep-best)
+            evaluate()
+            run_state["next_eval"] = run_state["frames"] + cfg.eval.every_frames
         # ---- stage 1: (Double) DQN
         remaining = algo.total_frames - run_state["frames"]
         if remaining > 0 and not stop.requested:
@@ -493,6 +507,15 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     )
     atomic_write_json(run_dir / "summary.json", final)
     return final
+
+
+def sync_target(target_updater: Any) -> None:
+    """Copy the online network's weights into the target network now (a hard update)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Updated already initialized")
+        target_updater.init_()
 
 
 def record_evaluation(

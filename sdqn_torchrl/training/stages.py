@@ -5,7 +5,8 @@ writes its own next to them, so the Hydra apps (``sdqn-distill``, ``sdqn-convert
 ``sdqn-eval``, ``sdqn-export``, ``sdqn-pipeline``) are thin wrappers and every stage can be rerun
 alone. Artefacts::
 
-    run_dir/policy.pt                 trained ANN (train stage)
+    run_dir/policy_best.pt, policy.pt trained ANN (train stage): selected on the validation jobs,
+                                      and the last weights; ``source_checkpoint`` chooses
     run_dir/trajectories/             visited states + teacher Q-values (collect)
     run_dir/student.pt, distill.json  bias-free distilled student (distill)
     run_dir/snn.json, conversion.md   SNN settings and conversion-rate tables (convert)
@@ -35,7 +36,7 @@ from sdqn_torchrl._io import (
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.modules.snn import SpikingQNet, conversion_stats, to_spiking_policy
-from sdqn_torchrl.training.checkpointing import CheckpointMismatchError
+from sdqn_torchrl.training.checkpointing import CheckpointMismatchError, trained_policy_file
 from sdqn_torchrl.training.collect import (
     collect_trajectories,
     dataset_settings,
@@ -46,6 +47,7 @@ from sdqn_torchrl.training.env_factory import make_eval_env, observation_channel
 
 __all__ = [
     "load_qnet",
+    "trained_ann_path",
     "load_dataset_split",
     "file_sha256",
     "read_lineage",
@@ -93,6 +95,22 @@ def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
     return net.to(cfg.device).eval()
 
 
+def trained_ann_path(cfg: Any, run_dir: str | Path) -> Path:
+    """The trained ANN every stage reads from ``run_dir``, as ``cfg.source_checkpoint`` says.
+
+    ``auto`` (default): ``policy_best.pt`` (the weights selected on the validation jobs) when
+    the run has it, else ``policy.pt``; ``best`` / ``last``: exactly ``policy_best.pt`` /
+    ``policy.pt``, a clear error when the file is missing (see
+    :func:`~sdqn_torchrl.training.checkpointing.trained_policy_file`).
+    """
+    return trained_policy_file(run_dir, getattr(cfg, "source_checkpoint", "auto"))
+
+
+def _checkpoint_record(path: Path) -> dict:
+    """Which trained ANN a reported number came from: file name and SHA-256."""
+    return {"checkpoint": path.name, "checkpoint_sha256": file_sha256(path)}
+
+
 def _grid_for(cfg: Any, path: Path, file_grid: tuple[int, ...]) -> tuple[int, int]:
     """The grid to build a saved network on: its own, or with ``model.grid_transfer`` the
     layout's (the paper network's weights do not depend on the grid: its last pooling averages
@@ -129,7 +147,7 @@ def load_dataset_split(cfg: Any, run_dir: Path) -> tuple[TensorDictBase, TensorD
 
 def stage_collect(cfg: Any, run_dir: Path) -> dict:
     """Roll out the trained ANN and store its visited states (``run_dir/trajectories``)."""
-    teacher = load_qnet(cfg, run_dir / "policy.pt")
+    teacher = load_qnet(cfg, trained_ann_path(cfg, run_dir))
     actor = make_qvalue_actor(teacher, cfg.env.num_actions)
     data = collect_trajectories(
         cfg,
@@ -183,7 +201,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     """
     from sdqn_torchrl.training.distill import distill
 
-    teacher_path = run_dir / "policy.pt"
+    teacher_path = trained_ann_path(cfg, run_dir)
     teacher = load_qnet(cfg, teacher_path)
     train, heldout = load_dataset_split(cfg, run_dir)
     student = None
@@ -365,7 +383,8 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
     distillation costs). ``convert.output_suffix`` names the files ``conversion<suffix>.md``,
     ``snn<suffix>.json``, ... (``snn.json``, the deployed SNN, only without a suffix).
     """
-    teacher = load_qnet(cfg, run_dir / "policy.pt")
+    teacher_path = trained_ann_path(cfg, run_dir)
+    teacher = load_qnet(cfg, teacher_path)
     student = load_qnet_student(cfg, run_dir)
     _, heldout = load_dataset_split(cfg, run_dir)
     n_states = int(cfg.convert.sweep_states)
@@ -412,7 +431,8 @@ def stage_convert(cfg: Any, run_dir: Path) -> dict:
     snn = build_snn(cfg, deployed)
     stats = conversion_stats(teacher, snn, states)
     settings = {
-        "source": "student.pt" if student is not None else "policy.pt",
+        "source": "student.pt" if student is not None else teacher_path.name,
+        "teacher": teacher_path.name,  # the reference of every CR above
         "timesteps": cfg.convert.timesteps,
         "first_layer_scale": cfg.convert.first_layer_scale,
         "spike_mode": cfg.convert.spike_mode,
@@ -473,7 +493,8 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
     path = run_dir / f"evaluation{_suffix(getattr(cfg.eval, 'output_suffix', ''))}.json"
     if path.exists():
         results = json.loads(path.read_text())
-    teacher = load_qnet(cfg, run_dir / "policy.pt")
+    teacher_path = trained_ann_path(cfg, run_dir)
+    teacher = load_qnet(cfg, teacher_path)
     actor = make_qvalue_actor(teacher, cfg.env.num_actions)
     seed, jobs = eval_stream(cfg, "test")
     for name in which:
@@ -499,6 +520,7 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
         )
         results[name] = {
             "job_stream": {"stream": "test", "test_seed": int(cfg.eval.test_seed), "jobs": jobs},
+            **_checkpoint_record(_policy_file(name, run_dir, teacher_path)),
             "safety_filter": safety,
             "safety_fallback": cfg.eval.safety_fallback if safety else None,
             **metrics.summary(),
@@ -516,7 +538,7 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
         export.require_real_samna()
     out = run_dir / "export"
     out.mkdir(exist_ok=True)
-    teacher = load_qnet(cfg, run_dir / "policy.pt")
+    teacher = load_qnet(cfg, trained_ann_path(cfg, run_dir))
     snn = load_snn(cfg, run_dir)
     _, heldout = load_dataset_split(cfg, run_dir)
     n_states = int(cfg.convert.sweep_states)
@@ -743,12 +765,14 @@ def stage_evaluate_shields(
     from sdqn_torchrl.training.guided import add_shield
 
     seed, jobs = eval_stream(cfg, "test")
-    path = run_dir / "shields.json"
+    suffix = _suffix(getattr(cfg.eval, "output_suffix", ""))
+    path = run_dir / f"shields{suffix}.json"
     data = json.loads(path.read_text()) if path.exists() else {}
     results = data.setdefault("results", {})
-    actor = None
+    actor = teacher_path = None
     if set(which) - {"pibt"}:
-        actor = make_qvalue_actor(load_qnet(cfg, run_dir / "policy.pt"), cfg.env.num_actions)
+        teacher_path = trained_ann_path(cfg, run_dir)
+        actor = make_qvalue_actor(load_qnet(cfg, teacher_path), cfg.env.num_actions)
     for name in which:
         if name == "ann":
             policy = actor
@@ -782,6 +806,8 @@ def stage_evaluate_shields(
             summary["override_rate"] = (
                 sum(metrics.safety_overrides) / busy_steps if busy_steps else float("nan")
             )
+            if name != "pibt":
+                summary.update(_checkpoint_record(_policy_file(name, run_dir, teacher_path)))
             summary.update(
                 fallback=fallback,
                 pibt_age_fallback=age,
@@ -789,8 +815,19 @@ def stage_evaluate_shields(
             )
             results.setdefault(name, {})[shield] = {**summary, "jobs_detail": metrics.to_dict()}
     atomic_write_json(path, data, default=float)
-    atomic_write_text(run_dir / "shields.md", shields_table(data))
+    atomic_write_text(run_dir / f"shields{suffix}.md", shields_table(data))
     return data
+
+
+def _policy_file(name: str, run_dir: Path, teacher_path: Path) -> Path:
+    """The weights file behind policy ``name``: the trained ANN, or the student (for
+    ``student`` and ``snn``, whose settings name their source in ``snn.json``)."""
+    if name == "student":
+        return run_dir / "student.pt"
+    if name == "snn":
+        settings = json.loads((run_dir / "snn.json").read_text())
+        return run_dir / settings["source"]
+    return teacher_path
 
 
 def shields_table(data: dict) -> str:

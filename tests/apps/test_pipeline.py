@@ -264,3 +264,28 @@ def test_output_suffixes_name_the_files(pipeline_run):
     assert (run_dir / "snn.json").read_text() == before  # the deployed SNN is untouched
     stages.stage_evaluate(_cfg([*TINY, "eval.output_suffix=_ann"]), run_dir, which=("ann",))
     assert "ann" in json.loads((run_dir / "evaluation_ann.json").read_text())
+
+
+def test_every_stage_reads_the_validation_selected_weights(pipeline_run, tmp_path):
+    import shutil
+
+    _, run_dir, *_ = pipeline_run
+    best = run_dir / "policy_best.pt"
+    assert best.is_file() and (run_dir / "policy.pt").is_file()  # sdqn-train wrote both
+    sha = stages.file_sha256(best)
+    distilled = json.loads((run_dir / "distill.json").read_text())
+    assert json.dumps(distilled).count(str(best)) >= 1  # the teacher of the student
+    assert json.loads((run_dir / "snn.json").read_text())["teacher"] == "policy_best.pt"
+    ann = json.loads((run_dir / "evaluation.json").read_text())["ann"]
+    assert (ann["checkpoint"], ann["checkpoint_sha256"]) == ("policy_best.pt", sha)
+    # source_checkpoint=last: the last weights, recorded as such; shields get a suffix too
+    over = [*TINY, "source_checkpoint=last", "eval.output_suffix=_last"]
+    data = stages.stage_evaluate_shields(_cfg(over), run_dir, which=("ann",), shields=("stay",))
+    assert data["results"]["ann"]["stay"]["checkpoint"] == "policy.pt"
+    assert (run_dir / "shields_last.json").exists() and (run_dir / "shields_last.md").exists()
+    # a run without policy_best.pt and source_checkpoint=best: the error names file and key
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    shutil.copy(run_dir / "policy.pt", bare / "policy.pt")
+    with pytest.raises(FileNotFoundError, match=r"source_checkpoint=best reads .*policy_best"):
+        stages.stage_collect(_cfg([*TINY, "source_checkpoint=best"]), bare)

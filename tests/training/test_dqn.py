@@ -415,3 +415,109 @@ def test_a_fresh_start_after_a_kill_before_the_first_checkpoint_logs_afresh(tmp_
     train_dqn(config(), tmp_path / "part")  # no checkpoint to resume: start again
     train_dqn(config(), tmp_path / "whole")
     assert _logged_steps(tmp_path / "part") == _logged_steps(tmp_path / "whole")
+
+
+class _ScriptedScores:
+    """Stands in for ``evaluate_policy``: the validation scores of a scripted run, in order
+    (the last one repeats), so keep-best is tested without a network that finishes jobs."""
+
+    def __init__(self, scores):
+        self.scores = list(scores)
+        self.calls = 0
+
+    def __call__(self, env, actor, **kwargs):
+        completion, length = self.scores[min(self.calls, len(self.scores) - 1)]
+        self.calls += 1
+
+        class _Metrics:
+            def summary(self):
+                return {
+                    "jobs": 1,
+                    "completion_degree": completion,
+                    "finished_fraction": float(completion == 1.0),
+                    "action_length": length,
+                }
+
+        return _Metrics()
+
+
+def _weights(path):
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+def _equal(a, b):
+    return all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize(
+    "scores, kept_initial",
+    [
+        # the start finishes every validation job; fine-tuning makes it longer, then breaks it
+        ([(1.0, 3600.0), (1.0, 3700.0), (0.4, float("nan"))], True),
+        # fine-tuning shortens the finished jobs: that evaluation's weights are kept instead
+        ([(1.0, 3600.0), (1.0, 3500.0), (1.0, 3650.0)], False),
+    ],
+)
+def test_finetuning_a_network_that_finishes_the_validation_jobs_keeps_it_unless_beaten(
+    tmp_path, tiny, monkeypatch, scores, kept_initial
+):
+    from sdqn_torchrl.training import dqn
+    from sdqn_torchrl.training.stages import load_qnet, trained_ann_path
+
+    start = tmp_path / "start"
+    train_dqn(tiny(total_frames=0), start)  # the network to fine-tune
+    scripted = _ScriptedScores(scores)
+    monkeypatch.setattr(dqn, "evaluate_policy", scripted)
+    cfg = tiny(init_from=str(start / "policy.pt"), lr=1.0, init_random_frames=0)
+    cfg.eval.every_frames = 64
+    run = tmp_path / "finetune"
+    train_dqn(cfg, run)
+    rows = (run / "eval.csv").read_text().splitlines()
+    assert rows[1].startswith("0,0,")  # scored before the first fine-tuning update
+    assert scripted.calls == len(rows) - 1 >= 3
+    initial, last, best = _weights(start / "policy.pt"), _weights(run / "policy.pt"), None
+    best = _weights(run / "policy_best.pt")
+    assert not _equal(last, initial)  # lr=1.0 moved the weights
+    assert _equal(best, initial) is kept_initial
+    kept = torch.load(run / "policy_best.pt", weights_only=True)["eval"]
+    assert kept["action_length"] == (3600.0 if kept_initial else 3500.0)
+    # and that is what every later stage reads by default
+    cfg.env.num_actions = 4
+    net = load_qnet(cfg, trained_ann_path(cfg, run))
+    assert _equal(net.state_dict(), best)
+
+
+def test_behaviour_cloning_hands_the_cloned_weights_to_the_target_network(
+    tmp_path, tiny, monkeypatch
+):
+    from sdqn_torchrl.training import dqn
+
+    synced = []
+    real = dqn.sync_target
+    monkeypatch.setattr(dqn, "sync_target", lambda updater: synced.append(real(updater)))
+    cfg = tiny(guided=True, demo_frames=64, bc_updates=2, bc_updates_per_round=2)
+    cfg.algo.init_random_frames = 0
+    train_dqn(cfg, tmp_path)
+    assert len(synced) == 1
+
+
+def test_sync_target_copies_the_online_weights():
+    from types import SimpleNamespace
+
+    from sdqn_torchrl.training.dqn import build_dqn_objective, sync_target
+
+    algo = SimpleNamespace(
+        loss_function="smooth_l1", gamma=0.95, target_update="hard", hard_update_interval=300
+    )
+    algo.tau, algo.lr = 0.005, 1e-4
+    net = PaperQNet(5, 5, (16, 16))
+    loss, updater, _ = build_dqn_objective(algo, make_qvalue_actor(net, 5, multi_agent=False))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(1.0)
+    online = loss.value_network_params.flatten_keys()
+    target = loss.target_value_network_params.flatten_keys()
+    assert not all(torch.equal(online[k], target[k]) for k in online.keys())
+    sync_target(updater)
+    target = loss.target_value_network_params.flatten_keys()
+    assert all(torch.equal(online[k], target[k]) for k in online.keys())
