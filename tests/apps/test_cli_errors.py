@@ -125,6 +125,13 @@ CASES = [
         r"policy.pt' does not exist: run the stage that writes it first",
     ),
     (
+        "source_checkpoint_missing",
+        "convert",
+        [*STAGE, "source_checkpoint=best", "source={tmp}/unfinished_dataset_run"],
+        2,
+        r"source_checkpoint=best reads .*policy_best\.pt', which does not exist",
+    ),
+    (
         "policy_other_architecture",
         "convert",
         [*STAGE, "encoder.pod_map=true", "source={run}"],
