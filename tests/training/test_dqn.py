@@ -521,3 +521,30 @@ def test_sync_target_copies_the_online_weights():
     sync_target(updater)
     target = loss.target_value_network_params.flatten_keys()
     assert all(torch.equal(online[k], target[k]) for k in online.keys())
+
+
+def test_ddqn_after_behaviour_cloning_cannot_end_worse_than_the_hand_over(
+    tmp_path, tiny, monkeypatch
+):
+    from sdqn_torchrl.training import dqn
+
+    # BC hands over once every validation job finishes; DDQN fine-tuning then does worse
+    scores = [(0.5, float("nan")), (1.0, 3600.0), (1.0, 3900.0), (0.2, float("nan"))]
+
+    def run(name, total_frames):
+        monkeypatch.setattr(dqn, "evaluate_policy", _ScriptedScores(scores))
+        cfg = tiny(guided=True, demo_frames=64, bc_updates=4, bc_updates_per_round=2, lr=1.0)
+        cfg.algo.bc_stop_on_finish = True
+        cfg.algo.init_random_frames = 0
+        cfg.algo.total_frames = total_frames
+        cfg.eval.every_frames = 64
+        train_dqn(cfg, tmp_path / name)
+        return tmp_path / name
+
+    cloned = run("bc_only", 0)  # the same seed up to the hand-over: the cloned weights
+    tuned = run("bc_then_ddqn", 512)
+    hand_over = _weights(cloned / "policy.pt")
+    assert _equal(_weights(tuned / "policy_best.pt"), hand_over)
+    assert not _equal(_weights(tuned / "policy.pt"), hand_over)  # fine-tuning did move them
+    kept = torch.load(tuned / "policy_best.pt", weights_only=True)["eval"]
+    assert kept["updates"] == 0 and kept["action_length"] == 3600.0
