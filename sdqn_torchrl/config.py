@@ -150,7 +150,11 @@ class AlgoConfig:
     dagger_shield: str = "none"
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
     bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
-    init_from: str | None = None  # policy.pt to start from (e.g. another fleet size's network)
+    # weights to start from: a policy file, or a run directory (its policy_best.pt when present,
+    # else policy.pt), e.g. another fleet size's network. With bc_updates=0 and total_frames > 0
+    # this is DDQN fine-tuning of that network: it is scored on the validation jobs first (the
+    # frame-0 row of eval.csv), so keep-best (policy_best.pt) replaces it only by a better one
+    init_from: str | None = None
     # DAgger on warehouses of several fleet sizes at once (one shared network), e.g. [1, 2, 4, 8];
     # each size gets an equal share of the agent-states (training/guided.py fleet_mix_envs).
     # Validation (eval.csv, keep-best) stays on env.num_agvs. []: env.num_agvs only

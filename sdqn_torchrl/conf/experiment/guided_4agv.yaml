@@ -1,8 +1,8 @@
 # @package _global_
 # 4 AGVs, CL=40, guided by the PIBT fleet planner (issue 13): DAgger with the PIBT shield in the
 # loop (the network's action values are each AGV's preference order inside PIBT), labels = the
-# set of PIBT-equal moves, behaviour cloning only (total_frames=0: no DDQN fine-tuning, see
-# results/fleet_4agv/README.md). The paper's five planes; the richer fleet planes are
+# set of PIBT-equal moves, behaviour cloning only (total_frames=0: no DDQN fine-tuning, below).
+# The paper's five planes; the richer fleet planes are
 # encoder.pod_map=true encoder.others_loaded=true encoder.others_targets=true
 # encoder.higher_priority=true. Selection (policy_best.pt) on the evaluation jobs behind the
 # PIBT shield.
@@ -20,7 +20,14 @@ algo:
   dagger_shield: pibt
   dagger_epsilon: 0.05
   bc_stop_on_finish: false
+  # DDQN + large-margin fine-tuning after DAgger: off, decided on the validation jobs
+  # (results/fleet_finetune/): from the 2- and 8-AGV DAgger networks, 131-200k frames at lr 1e-5
+  # beat the start once by 0.2% action length, then drifted longer; at lr 1e-4 every evaluation
+  # was longer. To fine-tune anyway, set total_frames above the DAgger frames (it counts them);
+  # lr is the measured 1e-5, and keep-best (policy_best.pt, what every stage reads by default)
+  # keeps the DAgger network unless a validation evaluation beats it.
   total_frames: 0
+  lr: 1.0e-5
   demo_frames: 2048
   bc_updates: 2500
   bc_updates_per_round: 100
