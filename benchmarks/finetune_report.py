@@ -83,15 +83,23 @@ def plot(curves: list[tuple[str, list[dict[str, float]]]], path: Path) -> None:
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
     for label, rows in curves:
         x = [r["frames"] for r in rows]
-        ax[0].plot(x, [r["action_length"] for r in rows], marker="o", label=label)
-        ax[1].plot(x, [r["completion_degree"] for r in rows], marker="o", label=label)
+        length = [r["action_length"] for r in rows]
+        line = ax[0].plot(x, length, marker="o", label=label)[0]
+        start = length[0]
+        ax[1].plot(x, [100 * (v / start - 1) for v in length], marker="o", color=line.get_color())
+        # an evaluation that left a validation job unfinished: a cross at the bottom
+        missed = [r["frames"] for r in rows if r["finished_fraction"] < 1.0]
+        ax[0].plot(missed, [min(length)] * len(missed), "x", color=line.get_color())
     ax[0].set_ylabel("action length (finished validation jobs)")
-    ax[1].set_ylabel("completion degree (validation jobs)")
-    ax[1].set_ylim(-0.02, 1.02)
+    ax[1].set_ylabel("action length vs the start (%)")
+    ax[1].axhline(0.0, color="grey", lw=0.8)
     for a in ax:
         a.set_xlabel("DDQN fine-tuning frames (0 = the DAgger network)")
     ax[0].legend(fontsize=8)
-    fig.suptitle("DDQN + large-margin fine-tuning from the DAgger networks (PIBT shield, K=25)")
+    fig.suptitle(
+        "DDQN + large-margin fine-tuning from the DAgger networks: validation jobs, PIBT shield "
+        "(K=25; x = a job left unfinished)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
