@@ -21,10 +21,11 @@ algo:
   dagger_epsilon: 0.05
   bc_stop_on_finish: false
   # DDQN + large-margin fine-tuning after DAgger: off, decided on the validation jobs
-  # (results/fleet_finetune/): from the 2- and 8-AGV DAgger networks, 131-200k frames at lr 1e-5
-  # beat the start once by 0.2% action length, then drifted longer; at lr 1e-4 every evaluation
-  # was longer. To fine-tune anyway, set total_frames above the DAgger frames (it counts them);
-  # lr is the measured 1e-5, and keep-best (policy_best.pt, what every stage reads by default)
+  # (results/fleet_finetune/, from results/fleet_2agv's DAgger network, validation 3,604.0): at
+  # lr 1e-5 the best of 13 evaluations over 200k frames was 0.2% shorter, the others up to 3.4%
+  # longer; at lr 1e-4 all 4 (65k frames) were 1.6-7.9% longer. To fine-tune anyway, set
+  # total_frames above the DAgger frames (it counts them: 20 rounds x 2,048 here); lr is the
+  # better measured one, and keep-best (policy_best.pt, what every stage reads by default)
   # keeps the DAgger network unless a validation evaluation beats it.
   total_frames: 0
   lr: 1.0e-5

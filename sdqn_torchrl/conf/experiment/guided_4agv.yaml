@@ -21,11 +21,11 @@ algo:
   dagger_epsilon: 0.05
   bc_stop_on_finish: false
   # DDQN + large-margin fine-tuning after DAgger: off, decided on the validation jobs
-  # (results/fleet_finetune/): from the 2- and 8-AGV DAgger networks, 131-200k frames at lr 1e-5
-  # beat the start once by 0.2% action length, then drifted longer; at lr 1e-4 every evaluation
-  # was longer. To fine-tune anyway, set total_frames above the DAgger frames (it counts them);
-  # lr is the measured 1e-5, and keep-best (policy_best.pt, what every stage reads by default)
-  # keeps the DAgger network unless a validation evaluation beats it.
+  # (results/fleet_finetune/, from results/fleet_4agv's DAgger network, validation 3,811.8): at
+  # lr 1e-5 the best of 6 evaluations over 98k frames was 1.1% shorter (the first), then 0.3-5.0%
+  # longer. To fine-tune anyway, set total_frames above the DAgger frames (it counts them: 25
+  # rounds x 2,048 here); lr is the measured one, and keep-best (policy_best.pt, what every
+  # stage reads by default) keeps the DAgger network unless a validation evaluation beats it.
   total_frames: 0
   lr: 1.0e-5
   demo_frames: 2048

@@ -21,13 +21,16 @@ algo:
   dagger_epsilon: 0.05
   bc_stop_on_finish: false
   # DDQN + large-margin fine-tuning after DAgger: off, decided on the validation jobs
-  # (results/fleet_finetune/): from the 2- and 8-AGV DAgger networks, 131-200k frames at lr 1e-5
-  # beat the start once by 0.2% action length, then drifted longer; at lr 1e-4 every evaluation
-  # was longer. To fine-tune anyway, set total_frames above the DAgger frames (it counts them);
-  # lr is the measured 1e-5, and keep-best (policy_best.pt, what every stage reads by default)
-  # keeps the DAgger network unless a validation evaluation beats it.
+  # (results/fleet_finetune/, from results/fleet_8agv's DAgger network, validation 4,403.0): at
+  # lr 1e-4 the best of 8 evaluations over 131k frames was 3.2% shorter, the others from 1.9%
+  # shorter to 6.8% longer (the gain sits inside the run's own swing); at lr 1e-5 the best was
+  # 0.2% shorter. To fine-tune anyway (the 8-AGV recipe: algo.init_from=<DAgger network>
+  # algo.bc_updates=0 algo.total_frames=131072), or after DAgger in one run with total_frames
+  # above the DAgger frames (30 rounds x 2,048 here), lr is the better measured one, and
+  # keep-best (policy_best.pt, what every stage reads by default) keeps the DAgger network
+  # unless a validation evaluation beats it.
   total_frames: 0
-  lr: 1.0e-5
+  lr: 1.0e-4
   demo_frames: 2048
   bc_updates: 3000
   bc_updates_per_round: 100
