@@ -150,7 +150,11 @@ class AlgoConfig:
     dagger_shield: str = "none"
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
     bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
-    init_from: str | None = None  # policy.pt to start from (e.g. another fleet size's network)
+    # weights to start from: a policy file, or a run directory (its policy_best.pt when present,
+    # else policy.pt), e.g. another fleet size's network. With bc_updates=0 and total_frames > 0
+    # this is DDQN fine-tuning of that network: it is scored on the validation jobs first (the
+    # frame-0 row of eval.csv), so keep-best (policy_best.pt) replaces it only by a better one
+    init_from: str | None = None
     # DAgger on warehouses of several fleet sizes at once (one shared network), e.g. [1, 2, 4, 8];
     # each size gets an equal share of the agent-states (training/guided.py fleet_mix_envs).
     # Validation (eval.csv, keep-best) stays on env.num_agvs. []: env.num_agvs only
@@ -198,7 +202,7 @@ class EvalConfig:
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
-    output_suffix: str = ""  # sdqn-eval / evaluate stage writes evaluation<suffix>.json
+    output_suffix: str = ""  # sdqn-eval writes evaluation<suffix>.json / shields<suffix>.json, .md
 
 
 @dataclass
@@ -346,6 +350,11 @@ class TrainConfig:
     export: ExportConfig = field(default_factory=ExportConfig)
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     source: str | None = None  # run directory holding an earlier stage's artefacts
+    # which trained ANN of source= every stage reads (collect, distill, convert, sdqn-eval,
+    # export, sdqn-rollout): "best" = policy_best.pt (selected on the validation jobs), "last" =
+    # policy.pt (the weights at the end of training), "auto" = policy_best.pt when the run has
+    # it, else policy.pt (archived results folders hold only a policy.pt: the selected weights)
+    source_checkpoint: str = "auto"
     policy: str = "ann"  # sdqn-eval: "ann", "student" or "snn"; sdqn-rollout also "planner"
     planner: str = "shortest_path"  # sdqn-rollout policy=planner: shortest_path|pibt|token_passing
     experiment: str = "custom"
