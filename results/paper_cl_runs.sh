@@ -1,22 +1,33 @@
 #!/usr/bin/env bash
 # Issue 13 item 2: the paper-faithful unguided DDQN runs, 2/4/8 AGVs, CL=1 and CL=40, each with
 # the same fixed frame budget (env steps x 16 warehouses), one after the other, nice 15 (a filler
-# on a shared machine). Resumable: a finished run (summary.json) is skipped, an interrupted one
-# continues from its checkpoint (resume=<run dir>).
-#   results/paper_cl_runs.sh <frames> <runs root>
+# on a shared machine; SDQN_NICE overrides it). Resumable: a run that reached the budget is
+# skipped, an interrupted one, or one run with a smaller budget, continues from its checkpoint
+# (resume=<run dir>, algo.total_frames=<frames>: a larger budget extends the run).
+#   results/paper_cl_runs.sh <frames> <runs root> [fleet size ...]   (default: 2 4 8)
 set -euo pipefail
-FRAMES=$1; ROOT=$2
+FRAMES=$1; ROOT=$2; shift 2
+if [[ $# -gt 0 ]]; then SIZES=("$@"); else SIZES=(2 4 8); fi
+NICE=${SDQN_NICE:-15}
 export OMP_NUM_THREADS=1
-for N in 2 4 8; do
+reached() {  # the run's summary.json: finished (not interrupted) with at least FRAMES frames
+  python -c 'import json, sys
+try:
+    s = json.load(open(sys.argv[1]))
+except FileNotFoundError:
+    sys.exit(1)
+sys.exit(0 if not s.get("interrupted") and s["frames"] >= int(sys.argv[2]) else 1)' "$1/summary.json" "$FRAMES"
+}
+for N in "${SIZES[@]}"; do
   for CL in 1 40; do
     RUN="$ROOT/paper_${N}agv_cl${CL}"
-    if [[ -f "$RUN/summary.json" ]]; then continue; fi
+    if reached "$RUN"; then continue; fi
     ARGS=(experiment=paper_${N}agv collision.limit=$CL algo.total_frames=$FRAMES
           eval.every_frames=25088 threads=1 progress=false)
     if [[ -d "$RUN/checkpoints" ]]; then
-      nice -n 15 sdqn-train "${ARGS[@]}" resume="$RUN"
+      nice -n "$NICE" sdqn-train "${ARGS[@]}" resume="$RUN"
     else
-      nice -n 15 sdqn-train "${ARGS[@]}" hydra.run.dir="$RUN"
+      nice -n "$NICE" sdqn-train "${ARGS[@]}" hydra.run.dir="$RUN"
     fi
   done
 done

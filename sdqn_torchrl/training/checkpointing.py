@@ -47,6 +47,7 @@ __all__ = [
     "verify_checkpoint",
     "resolve_resume",
     "check_architecture",
+    "check_resume_config",
     "load_policy_weights",
     "start_run_checkpointer",
 ]
@@ -294,6 +295,88 @@ def check_architecture(path: str | Path, expected: dict) -> None:
         )
 
 
+#: config sections that define what a run learns (and on which validation jobs eval.csv is
+#: measured): a resume that changes one of them would silently continue another experiment
+RESUME_CHECKED = (
+    "env",
+    "collision",
+    "stall",
+    "shaping",
+    "encoder",
+    "model",
+    "algo",
+    "eval",
+    "seed",
+)
+#: keys of those sections a resume may change: how long to train and when/what else to evaluate
+RESUME_FREE = (
+    "algo.total_frames",
+    "eval.every_frames",
+    "eval.test_jobs",
+    "eval.test_seed",
+    "eval.shields",
+    "eval.output_suffix",
+)
+
+
+def _flatten(config: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(config, dict):
+        return {prefix: config}
+    flat: dict[str, Any] = {}
+    for key, value in config.items():
+        flat.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
+    return flat
+
+
+def check_resume_config(path: str | Path, config: dict, allow: list[str] | tuple = ()) -> None:
+    """Raise :class:`CheckpointMismatchError` if a resume changes what the run learns.
+
+    Compares the configuration saved in the checkpoint at ``path`` with this run's ``config``
+    on the sections of :data:`RESUME_CHECKED` (the environment, collision limit, reward,
+    network, algorithm, validation jobs and seed), except the keys of :data:`RESUME_FREE`
+    (``algo.total_frames`` above all: extending a run is what a resume is for) and the dotted
+    keys or section prefixes in ``allow`` (``resume_allow=[algo.lr]``). A key only one side
+    knows (a run resumed by a newer version) is not compared; nor is anything for a
+    checkpoint that saved no configuration.
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> d = Path(tempfile.mkdtemp()) / "checkpoint-000000000001"
+    >>> saved = {"collision": {"limit": 1}, "algo": {"total_frames": 100}}
+    >>> _ = VerifiedCheckpoint(config=saved).save(d)
+    >>> check_resume_config(d, {"collision": {"limit": 1}, "algo": {"total_frames": 900}})
+    >>> check_resume_config(d, {"collision": {"limit": 40}, "algo": {"total_frames": 900}})
+    Traceback (most recent call last):
+    ...
+    sdqn_torchrl.training.checkpointing.CheckpointMismatchError: ...collision.limit: the run has 1, this resume 40...
+    """
+    saved: dict = {}
+    try:
+        Checkpoint(config=saved).load(path, components={"config"})
+    except Exception:  # a checkpoint without a saved configuration: nothing to compare
+        return
+    free = (*RESUME_FREE, *allow)
+
+    def compared(key: str) -> bool:
+        if key.split(".")[0] not in RESUME_CHECKED:
+            return False
+        return not any(key == f or key.startswith(f"{f}.") for f in free)
+
+    old, new = _flatten(saved), _flatten(config)
+    diffs = [
+        f"{key}: the run has {old[key]!r}, this resume {new[key]!r}"
+        for key in sorted(old.keys() & new.keys())
+        if compared(key) and old[key] != new[key]
+    ]
+    if diffs:
+        raise CheckpointMismatchError(
+            f"resume={str(path)!r} would change what the run learns ({'; '.join(diffs)}). "
+            f"Resume with the run's own settings (config.json in its run directory: pass the "
+            f"same experiment and overrides, changing only algo.total_frames), start a new run, "
+            f"or name the keys you mean to change: resume_allow=[{', '.join(d.split(':')[0] for d in diffs)}]"
+        )
+
+
 def load_policy_weights(path: str | Path, net) -> None:
     """Load ``policy.pt`` (written by :func:`~sdqn_torchrl.training.train_dqn`) into ``net``."""
     import torch
@@ -347,6 +430,12 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
             )
     if resume_path is not None:
         check_architecture(resume_path, architecture)
+        if "config" in checkpoint.components:
+            check_resume_config(
+                resume_path,
+                checkpoint.components["config"],
+                allow=list(getattr(cfg, "resume_allow", None) or ()),
+            )
     checkpointer = FinalStateRunCheckpointer(
         checkpoint,
         directory=Path(run_dir) / "checkpoints",

@@ -167,6 +167,44 @@ def test_resume_refuses_another_architecture(tmp_path, tiny):
         train_dqn(other, tmp_path / "other")
 
 
+def test_resume_refuses_a_changed_experiment_but_extends_the_budget(tmp_path, tiny):
+    """Continuing a CL=1 run with another collision limit (say, an experiment preset's own
+    default) would silently train a different experiment into the same eval.csv."""
+    cfg = tiny()
+    cfg.algo.total_frames = 128
+    cfg.collision.limit = 1
+    train_dqn(cfg, tmp_path)
+    other = tiny()
+    other.algo.total_frames = 256  # a larger budget is what a resume is for
+    other.collision.limit = 40
+    other.resume = str(tmp_path)
+    with pytest.raises(
+        CheckpointMismatchError, match="collision.limit: the run has 1, this resume 40"
+    ):
+        train_dqn(other, tmp_path)
+    # nothing was written by the refused resume: the run continues with its own settings
+    assert json.loads((tmp_path / "config.json").read_text())["collision"]["limit"] == 1
+    same = tiny()
+    same.algo.total_frames = 256
+    same.collision.limit = 1
+    same.eval.every_frames = 64  # when to evaluate may change
+    same.resume = str(tmp_path)
+    summary = train_dqn(same, tmp_path)
+    assert summary["frames"] == 256
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["algo"]["total_frames"] == 256 and saved["collision"]["limit"] == 1
+    # a deliberate change is allowed when named
+    tuned = tiny()
+    tuned.algo.total_frames = 320
+    tuned.collision.limit = 1
+    tuned.algo.lr = 1e-5
+    tuned.resume = str(tmp_path)
+    with pytest.raises(CheckpointMismatchError, match="resume_allow=\\[algo.lr\\]"):
+        train_dqn(tuned, tmp_path)
+    tuned.resume_allow = ["algo.lr"]
+    assert train_dqn(tuned, tmp_path)["frames"] == 320
+
+
 def test_resume_from_garbage_is_a_clear_error(tmp_path, tiny):
     (tmp_path / "checkpoints").mkdir()
     (tmp_path / "checkpoints" / "checkpoint-000000000064").mkdir()
