@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 from pathlib import Path
 
@@ -150,3 +151,72 @@ def test_a_cl_run_may_list_eval_csvs_newest_first(tmp_path):
     text = build_report(cfg).read_text()
     assert f"`{old}`" in text  # the first existing file of the list
     assert "2 AGV, CL=1 | not run" in text
+
+
+def _eval_csv(path: Path, rows: list[tuple[int, float, float, float]]) -> Path:
+    """frames, completion, legs, action length."""
+    lines = ["frames,completion_degree,legs_completed,action_length"]
+    lines += [f"{f},{c},{legs},{a}" for f, c, legs, a in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_cl_curves_compare_at_the_stated_budget_and_flag_unequal_ones(tmp_path):
+    long = _eval_csv(
+        tmp_path / "cl40.csv",
+        [(0, 0.0, 0.0, math.nan), (100, 0.5, 150, 3700), (200, 1.0, 300, 3600)],
+    )
+    short = _eval_csv(tmp_path / "cl1.csv", [(0, 0.0, 0.0, math.nan), (100, 0.0, 2.0, math.nan)])
+    eight = _eval_csv(tmp_path / "8.csv", [(0, 0.0, 1.0, math.nan), (50, 0.0, 5.0, math.nan)])
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(ReportConfig),
+        {
+            "out_dir": str(tmp_path / "out"),
+            "cl_runs": [
+                {"agvs": 1, "cl": 40, "eval_csv": str(long), "max_frames": 100},
+                {"agvs": 1, "cl": 1, "eval_csv": str(short)},
+                {"agvs": 8, "cl": 40, "eval_csv": str(eight)},
+                {"agvs": 8, "cl": 1, "eval_csv": str(short), "note": "a longer run"},
+            ],
+            "paper": _paper_yaml().paper,
+        },
+    )
+    text = build_report(cfg).read_text()
+    # the CL=40 run is read only up to the CL=1 run's budget: its 100% at 200 frames is not shown
+    assert "| 1 AGV, CL=40 | 100 (first of 200) | 50.00 | 50.00 | 150.0 | 150.0 |" in text
+    assert "100.00" not in text.split("## Effect of the collision limit")[1].split("## DQN")[0]
+    assert "* 1 AGV: same budget (CL=1 100, CL=40 100 frames)." in text
+    assert "* 8 AGV: **budgets differ** (CL=1 100, CL=40 50 frames)" in text
+    assert "(a longer run)" in text
+    assert (tmp_path / "out" / "cl_curves.png").is_file()
+
+
+def test_algorithm_comparison_states_its_budget_and_collision_limit(tmp_path):
+    runs = {
+        name: {
+            "cl": 10,
+            "eval_csv": str(_eval_csv(tmp_path / f"{name}.csv", [(0, 0, 0, 0), (96, 0, 1, 0)])),
+        }
+        for name in ("DDQN", "PPO")
+    }
+    base = {"out_dir": str(tmp_path / "out"), "paper": _paper_yaml().paper}
+    cfg = OmegaConf.merge(OmegaConf.structured(ReportConfig), {**base, "algorithm_runs": runs})
+    text = build_report(cfg).read_text()
+    assert "Algorithms: same budget (DDQN 96, PPO 96 frames)." in text
+    assert "Collision limits differ" not in text
+    runs["PPO"]["cl"] = 40
+    cfg = OmegaConf.merge(OmegaConf.structured(ReportConfig), {**base, "algorithm_runs": runs})
+    assert "**Collision limits differ** ([10, 40])" in build_report(cfg).read_text()
+
+
+def test_a_misspelt_curve_key_is_an_error_naming_the_known_ones(tmp_path):
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(ReportConfig),
+        {
+            "out_dir": str(tmp_path / "out"),
+            "cl_runs": [{"agvs": 1, "cl": 1, "eval_csv": None, "max_frame": 10}],
+            "paper": _paper_yaml().paper,
+        },
+    )
+    with pytest.raises(ValueError, match=r"cl_runs\[0\]: unknown key\(s\) \['max_frame'\]"):
+        build_report(cfg)
