@@ -19,12 +19,14 @@ fleet_runs:
   "4": results/fleet_4agv
   "8": [results/fleet_8agv_v4/v5, results/fleet_8agv_v2, results/fleet_8agv]
 
-# the CL figure: unguided DDQN runs (eval.csv of each)
+# the CL figure: unguided DDQN runs (eval.csv of each), CL=1 vs CL=40 at one budget per fleet
+# size (results/paper_cl/README.md). Entry keys: agvs, cl, eval_csv (a list is read newest
+# first), max_frames (cut a longer run's curve at the other's budget), note (shown in the table).
 cl_runs:
-  - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv/eval.csv}
-  - {agvs: 1, cl: 1, eval_csv: null}
-  # 2/4/8 AGVs: CL=1 and CL=40 with the same code and frame budget (100,352 frames each;
-  # results/paper_cl/README.md). An eval_csv list is read newest first.
+  # 1 AGV: the CL=1 run (1,000,064 frames) against the first 1,001,088 of the CL=40 run's 1.75 M
+  - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv/eval.csv, max_frames: 1001088,
+     note: "an earlier code version in fp32, seed 0; uninterrupted up to 1.02 M frames"}
+  - {agvs: 1, cl: 1, eval_csv: results/paper_cl/paper_1agv_cl1/eval.csv}
   - {agvs: 2, cl: 40, eval_csv: [results/paper_cl/paper_2agv_cl40/eval.csv, results/training/multi_agv/paper_2agv/eval.csv]}
   - {agvs: 2, cl: 1, eval_csv: results/paper_cl/paper_2agv_cl1/eval.csv}
   - {agvs: 4, cl: 40, eval_csv: [results/paper_cl/paper_4agv_cl40/eval.csv, results/training/multi_agv/paper_4agv/eval.csv]}
