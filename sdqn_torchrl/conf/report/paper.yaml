@@ -34,12 +34,14 @@ cl_runs:
   - {agvs: 8, cl: 40, eval_csv: [results/paper_cl/paper_8agv_cl40/eval.csv, results/training/multi_agv/paper_8agv/eval.csv]}
   - {agvs: 8, cl: 1, eval_csv: results/paper_cl/paper_8agv_cl1/eval.csv}
 
-# the algorithm comparison (the paper: 1 AGV, CL=10)
+# the algorithm comparison (the paper: 1 AGV, CL=10): all four with collision.limit=10 and the
+# same 150,000-frame budget (results/algo_compare/README.md). The older CL=40 runs
+# (results/training/paper_1agv, results/training/ppo_1agv) ran other budgets: not in this figure.
 algorithm_runs:
-  DDQN: {cl: 40, eval_csv: results/training/paper_1agv/eval.csv}
-  Dueling DQN: {cl: 10, eval_csv: null}
-  PPO: {cl: 40, eval_csv: results/training/ppo_1agv/eval.csv}
-  A2C: {cl: 10, eval_csv: null}
+  DDQN: {cl: 10, eval_csv: results/algo_compare/ddqn_cl10/eval.csv}
+  Dueling DQN: {cl: 10, eval_csv: results/algo_compare/dueling_dqn_cl10/eval.csv}
+  PPO: {cl: 10, eval_csv: results/algo_compare/ppo_cl10/eval.csv}
+  A2C: {cl: 10, eval_csv: results/algo_compare/a2c_cl10/eval.csv}
 
 latency: results/snn_latency.md
 planners:
