@@ -508,6 +508,11 @@ def _read_curve(spec: dict) -> tuple[Path | None, list[dict], list[dict]]:
     return path, cut_to_budget(full, spec.get("max_frames")), full
 
 
+def _frame_range(budgets: list[float]) -> str:
+    lo, hi = min(budgets), max(budgets)
+    return f"{lo:,.0f}" if lo == hi else f"{lo:,.0f}-{hi:,.0f}"
+
+
 def _budget_line(what: str, budgets: dict[str, float]) -> str:
     listed = ", ".join(f"{k} {v:,.0f}" for k, v in budgets.items())
     if len(budgets) < 2:
@@ -573,7 +578,7 @@ def _section_curves(cfg, out_dir: Path) -> list[str]:
         same = _budgets_equal(list(budgets.values())) and len(cls) == 1
         cl = f"CL={next(iter(cls))}" if len(cls) == 1 else "CL differs"
         title = f"1 AGV, {cl}, " + (
-            f"{max(budgets.values()):,.0f} frames each" if same else "budgets differ"
+            _frame_range(list(budgets.values())) + " frames each" if same else "budgets differ"
         )
         _curve_grid([(title, groups)], out_dir / "algorithms.png", "greedy evaluation: " + title)
         lines += ["![algorithms](algorithms.png)", ""]
