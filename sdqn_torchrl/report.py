@@ -266,6 +266,19 @@ def _fleet_runs(cfg) -> list[tuple[str, Path]]:
     return out
 
 
+def _all_heldout_cr(dirs: list[Path]) -> str:
+    """The deployed SNN's CR on every held-out state (``snn_all.json``), with its k, T and
+    state count, from the first directory that has it; ``-`` if none does."""
+    run = _first_with(dirs, "snn_all.json")
+    if run is None:
+        return "-"
+    data = json.loads((run / "snn_all.json").read_text())
+    return (
+        f"{_fmt(data.get('conversion_rate'), pct=True)} (k={float(data.get('first_layer_scale', 0)):g}, "
+        f"T={data.get('timesteps')}, {int(data.get('states', 0)):,}; `{run / 'snn_all.json'}`)"
+    )
+
+
 def _section_table2(cfg) -> list[str]:
     ks = [float(k) for k in cfg.scales]
     out = [
@@ -275,10 +288,21 @@ def _section_table2(cfg) -> list[str]:
         "(ties count as misses). `raw` = the trained network converted directly (biases "
         "dropped), `distilled` = the bias-free hard-label student. Job results: test jobs of "
         "each run's `shields.json` / `evaluation.json`, the deployed SNN (its k) behind each "
-        "shield; override rate = shield overrides per busy agent-step.",
+        "shield; override rate = shield overrides per busy agent-step. The k columns are the "
+        "conversion sweep on the first `convert.sweep_states` held-out states in collection "
+        "order (one to a few whole held-out episodes); `CR all held-out` is the deployed SNN "
+        "on every held-out state (`snn_all.json`, `convert.sweep_states=0`), the figure to "
+        "quote where it exists.",
         "",
     ]
-    header = ["AGVs", "distillation", *[f"CR k={k:g}" for k in ks], "source", "paper CR k=1/3/5/7"]
+    header = [
+        "AGVs",
+        "distillation",
+        *[f"CR k={k:g}" for k in ks],
+        "CR all held-out (states)",
+        "source",
+        "paper CR k=1/3/5/7",
+    ]
     body = []
     paper_rows = {(int(r["agvs"]), bool(r["distillation"])): r for r in cfg.paper.get("table2", [])}
     jobs_body = []
@@ -291,10 +315,15 @@ def _section_table2(cfg) -> list[str]:
             p = paper_rows.get((n, distilled), {})
             paper_cr = " / ".join(f"{v:.2f}" for v in p.get("cr", [])) or "-"
             if not conv:
-                body.append([n, "yes" if distilled else "no", *[NOT_RUN] * len(ks), "-", paper_cr])
+                body.append(
+                    [n, "yes" if distilled else "no", *[NOT_RUN] * len(ks), "-", "-", paper_cr]
+                )
                 continue
             cells = [_fmt(conv["scale"].get((net, k)), pct=True) for k in ks]
-            body.append([n, "yes" if distilled else "no", *cells, f"`{conv['file']}`", paper_cr])
+            whole = _all_heldout_cr(dirs) if distilled else "-"
+            body.append(
+                [n, "yes" if distilled else "no", *cells, whole, f"`{conv['file']}`", paper_cr]
+            )
         evals = _evaluations(dirs)
         snn_k = _deployed_k(_first_with(dirs, "snn.json"))
         p = paper_rows.get((n, True), {})

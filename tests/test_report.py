@@ -69,6 +69,8 @@ def test_report_reads_runs_and_marks_missing_ones(tmp_path):
                 )
             )
     (run / "snn.json").write_text(json.dumps({"first_layer_scale": 7.0}))
+    all_states = {"conversion_rate": 0.9876, "first_layer_scale": 7.0, "timesteps": 4}
+    (run / "snn_all.json").write_text(json.dumps({**all_states, "states": 12345}))
     (run / "shields.json").write_text(
         json.dumps(
             {
@@ -98,6 +100,7 @@ def test_report_reads_runs_and_marks_missing_ones(tmp_path):
     )
     text = build_report(cfg).read_text()
     assert "99.10" in text and "3,777.5" in text and "3.12" in text  # CR, length, override %
+    assert "98.76 (k=7, T=4, 12,345" in text  # the deployed SNN on all held-out states
     assert re.search(r"\| 8 \| no \| not run", text)  # missing fleet run
     assert "2 AGV, CL=1 | not run" in text and "A2C (CL=10) | not run" in text
     assert "93.17 / 3940.52" in text  # the paper's distilled SNN at the deployed k=7, 2 AGVs

@@ -15,9 +15,9 @@ scales: [1.0, 3.0, 5.0, 7.0]
 # 200k-state students; fleet_8agv_v4/v5: the SNN-aware fine-tuned 8-AGV student.
 fleet_runs:
   "1": results/protocol_1agv  # student 7 re-measured under the evaluation protocol
-  "2": [results/fleet_2agv_v2, results/fleet_2agv]
+  "2": [results/fleet_2agv_v3/snn_ft5, results/fleet_2agv_v3, results/fleet_2agv_v2, results/fleet_2agv]
   "4": results/fleet_4agv
-  "8": [results/fleet_8agv_v4/v5, results/fleet_8agv_v2, results/fleet_8agv]
+  "8": [results/fleet_8agv_v4/v5, results/fleet_8agv_v4, results/fleet_8agv_v2, results/fleet_8agv]
 
 # the CL figure: unguided DDQN runs (eval.csv of each), CL=1 vs CL=40 at one budget per fleet
 # size (results/paper_cl/README.md). Entry keys: agvs, cl, eval_csv (a list is read newest
