@@ -352,6 +352,9 @@ class TrainConfig:
     # (training/precision.py). Weights, optimizer state, targets and losses stay fp32.
     precision: str = "auto"
     threads: int = 0  # torch threads (0: leave torch's default)
+    # "auto": glibc keeps freed tensor memory in the process instead of faulting it in again
+    # every update (training/allocator.py); "system": malloc's defaults
+    allocator: str = "auto"
     checkpoint_every_frames: int = 50_000
     save_buffer: bool = False
     resume: str | None = None  # a run directory or a checkpoint path

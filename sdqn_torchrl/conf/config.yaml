@@ -16,6 +16,8 @@ defaults:
 # ANN forward passes of training in bf16 autocast where the hardware computes bf16 natively
 # (auto: CUDA, or a CPU with AMX / AVX-512-BF16), else fp32; or force fp32 / bf16.
 precision: auto
+# keep freed tensor memory in the process (glibc; ~15% of a CPU update), or `system`
+allocator: auto
 
 hydra:
   run:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from sdqn_torchrl.training.allocator import ALLOCATORS, configure_allocator
 from sdqn_torchrl.training.checkpointing import (
     CheckpointMismatchError,
     check_architecture,
@@ -25,6 +26,7 @@ from sdqn_torchrl.training.policy_gradient import train_policy_gradient
 from sdqn_torchrl.training.precision import resolve_precision
 
 __all__ = [
+    "ALLOCATORS",
     "COLLECTORS",
     "CheckpointMismatchError",
     "ExpertLabeller",
@@ -34,6 +36,7 @@ __all__ = [
     "bias_free_copy",
     "build_qnet",
     "check_architecture",
+    "configure_allocator",
     "distill",
     "load_policy_weights",
     "make_collector",

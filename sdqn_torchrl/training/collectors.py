@@ -62,7 +62,11 @@ def worker_seeds(seed: int, num_workers: int) -> list[int]:
 
 def _env_factory(cfg: Any, seed: int, device: str):
     # a picklable constructor: workers build their env from the (plain) config
+    from sdqn_torchrl.training.allocator import configure_allocator
     from sdqn_torchrl.training.env_factory import make_env
+
+    # runs in the worker's process: its malloc settings are its own
+    configure_allocator(getattr(cfg, "allocator", "auto"))
 
     return make_env(cfg, cfg.env.num_envs, seed=seed, device=device)
 

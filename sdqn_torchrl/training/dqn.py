@@ -42,6 +42,7 @@ from sdqn_torchrl._io import atomic_savefig, atomic_torch_save, atomic_write, at
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import DuelingQNet, PaperQNet
 from sdqn_torchrl.streams import stream_seed
+from sdqn_torchrl.training.allocator import configure_allocator
 from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
 from sdqn_torchrl.training.collectors import collector_kind, make_collector, push_weights
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
@@ -263,6 +264,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     run_dir.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
+    configure_allocator(getattr(cfg, "allocator", "auto"))
     seed_everything(cfg.seed)
     device = torch.device(cfg.device)
     algo = cfg.algo
