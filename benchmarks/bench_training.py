@@ -7,11 +7,17 @@ Builds the objects ``train_dqn`` builds for each ``paper_*`` preset (Hydra's com
 
 * **before**: the training path before issue 15: fp32, contiguous (NCHW) weights and inputs,
   for-loop Adam, the collection policy a plain ``TensorDictSequential`` (the collector's
-  ``no_grad``);
-* **fp32**: today's code with ``precision=fp32``: channels_last, fused Adam, ``no_grad`` policy;
+  ``no_grad``), glibc's default malloc settings;
+* **fp32**: today's code with ``precision=fp32``: channels_last, fused Adam, ``no_grad`` policy,
+  ``allocator=auto`` (:mod:`~sdqn_torchrl.training.allocator`);
 * **fast**: ``precision=auto`` resolved on this machine (bf16 on a CPU with AMX /
-  AVX-512-BF16: weights cast per call, oneDNN conv+ReLU fusion), the policy an
-  :class:`~sdqn_torchrl.training.InferencePolicy`: what ``train_dqn`` runs by default now.
+  AVX-512-BF16: weights cast per call, oneDNN conv+ReLU fusion, the 1x1 head as GEMMs,
+  small-map weight gradients as convolutions), the policy an
+  :class:`~sdqn_torchrl.training.InferencePolicy`, ``allocator=auto``: what ``train_dqn`` runs
+  by default now.
+
+Each path lives in a process of its own (malloc settings are per process); the parent tells
+them in turn what to time, so only one runs at a time.
 
 The same env code for all. It times the two halves of the loop, alternating the paths in
 ``--rounds`` rounds so that all see the same machine load:
@@ -53,6 +59,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import ExplorationType
 from torchrl.modules import EGreedyModule
 
+from sdqn_torchrl.training.allocator import configure_allocator
 from sdqn_torchrl.training.dqn import (
     agents_to_samples,
     build_dqn_objective,
@@ -198,6 +205,59 @@ def breakdown(s: Setup, bs: int, n: int) -> dict[str, float]:
     return {k: 1e3 * v / n for k, v in stages.items()}
 
 
+#: malloc settings of each path's process: the code before issue 15 ran with glibc's defaults;
+#: today's ``train_dqn`` sets ``allocator=auto`` whatever the precision
+#: (:mod:`sdqn_torchrl.training.allocator`)
+ALLOCATOR = {"before": "system", "fp32": "auto", "fast": "auto"}
+
+
+def _path_worker(conn: Any, agvs: int, path: str, threads: int) -> None:
+    """One path's :class:`Setup` in a process of its own, timing what the parent asks for."""
+    from sdqn_torchrl.training.allocator import configure_allocator
+
+    torch.set_num_threads(threads)
+    configure_allocator(ALLOCATOR[path])
+    s = build(preset(agvs), path)
+    while True:
+        cmd, *rest = conn.recv()
+        if cmd == "collect":
+            time_collect(s, *rest)
+        elif cmd == "updates":
+            time_updates(s, *rest)
+        elif cmd == "breakdown":
+            conn.send(breakdown(s, *rest))
+            continue
+        elif cmd == "result":
+            conn.send((s.precision, s.collect, s.updates))
+            continue
+        else:
+            s.collector.shutdown()
+            conn.send(None)
+            return
+        conn.send(None)
+
+
+class PathProcess:
+    """A worker process holding one path; :meth:`call` runs one command and waits for it, so
+    the paths take turns on the machine exactly as they did in one process."""
+
+    def __init__(self, agvs: int, path: str, threads: int) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_path_worker, args=(child, agvs, path, threads))
+        self.proc.start()
+
+    def call(self, *cmd: Any) -> Any:
+        self.conn.send(cmd)
+        return self.conn.recv()
+
+    def close(self) -> None:
+        self.call("stop")
+        self.proc.join()
+
+
 def layout_table(cfg: Any, n: int, rounds: int) -> list[tuple[str, str, float]]:
     """updates/s (CPU) at the preset batch size for fp32/bf16 x contiguous/channels_last."""
     setups = {}
@@ -289,6 +349,7 @@ def train_loop_rate(cfg: Any, kind: str, batches: int, warmup: int, workers: int
 def collector_main(args: Any, argv: list[str]) -> None:
     """``--collector KIND ...``: the training loop's frames/s and updates/s per collector kind."""
     torch.set_num_threads(args.threads)
+    configure_allocator("auto")  # as train_dqn does (the workers: in their env factory)
     lines = [
         "# Training throughput per collector kind (issue 18), same run",
         "",
@@ -368,6 +429,7 @@ def main(argv: list[str] | None = None) -> None:
         args.collect_batches, args.updates, args.rounds = 2, 2, 1
         args.batch_sizes, args.agvs = [64], [1]
     torch.set_num_threads(args.threads)
+    configure_allocator("auto")  # this process: the memory-format table (today's code)
     fast = resolve_precision("auto", "cpu")
     base = preset(args.agvs[0])
     fpb, upb, bs0 = base.algo.frames_per_batch, base.algo.updates_per_batch, base.algo.batch_size
@@ -378,10 +440,13 @@ def main(argv: list[str] | None = None) -> None:
         f"({datetime.date.today()}, torch {torch.__version__}, {os.cpu_count()} CPUs, "
         f"{args.threads} torch thread(s), load average at start: {load_average()}). "
         "before = the training path before issue 15 (fp32, contiguous memory format, for-loop "
-        "Adam, a no_grad collection policy); "
-        "fp32 = today's code with `precision=fp32` (channels_last, fused Adam, no_grad policy); "
+        "Adam, a no_grad collection policy, glibc's default malloc); "
+        "fp32 = today's code with `precision=fp32` (channels_last, fused Adam, no_grad policy, "
+        "`allocator=auto`); "
         f"fast = `precision=auto` (here: **{fast}**: bf16 weights cast per call, oneDNN "
-        "conv+ReLU fusion) + `InferencePolicy`. "
+        "conv+ReLU fusion, GEMM head, small-map weight gradients as convolutions) + "
+        "`InferencePolicy`, `allocator=auto`. Each path runs in a process of its own (its "
+        "malloc settings), one at a time. "
         f"Presets `paper_<N>agv`: {base.env.num_envs} warehouses, {fpb} frames per batch, "
         f"{upb} updates per batch at batch {bs0}. Each cell: wall / CPU time "
         "(the machine is shared: CPU time is what a core of its own would give); "
@@ -395,20 +460,19 @@ def main(argv: list[str] | None = None) -> None:
     ]
     notes = []
     for agvs in args.agvs:
-        cfg = preset(agvs)
-        setups = {path: build(cfg, path) for path in PATHS}
+        # each path in its own process (its own malloc settings, ALLOCATOR), one at a time
+        procs = {path: PathProcess(agvs, path, args.threads) for path in PATHS}
         for _ in range(args.rounds):
-            for s in setups.values():
-                time_collect(s, args.collect_batches)
+            for proc in procs.values():
+                proc.call("collect", args.collect_batches)
             for bs in args.batch_sizes:
-                for s in setups.values():
-                    time_updates(s, bs, args.updates)
-        rates = {}
-        for path, s in setups.items():
-            s.collector.shutdown()
-            frames, wall, cpu = s.collect
+                for proc in procs.values():
+                    proc.call("updates", bs, args.updates)
+        rates, precisions = {}, {}
+        for path, proc in procs.items():
+            precisions[path], (frames, wall, cpu), updates = proc.call("result")
             col = (frames / wall, frames / cpu)
-            ups = {b: (n / w, n / c) for b, (n, w, c) in s.updates.items()}
+            ups = {b: (n / w, n / c) for b, (n, w, c) in updates.items()}
             tail = (float("nan"), float("nan"))
             if bs0 in ups:
                 tail = tuple(
@@ -417,7 +481,7 @@ def main(argv: list[str] | None = None) -> None:
             rates[path] = (col, ups, tail)
         for path in PATHS:
             col, ups, tail = rates[path]
-            label = f"fast ({setups[path].precision})" if path == "fast" else path
+            label = f"fast ({precisions[path]})" if path == "fast" else path
             row = (
                 f"| {agvs} | {label} | {col[0]:,.0f} / {col[1]:,.0f} | "
                 + " | ".join(f"{ups[b][0]:.1f} / {ups[b][1]:.1f}" for b in args.batch_sizes)
@@ -436,7 +500,12 @@ def main(argv: list[str] | None = None) -> None:
             lines.append(ratio)
             print(ratio, flush=True)
         if agvs == args.agvs[0]:
-            notes = [(path, breakdown(s, bs0, max(4, args.updates))) for path, s in setups.items()]
+            notes = [
+                (path, proc.call("breakdown", bs0, max(4, args.updates)))
+                for path, proc in procs.items()
+            ]
+        for proc in procs.values():
+            proc.close()
     lines += [
         "",
         f"## Where an update's time goes (batch {bs0}, {args.agvs[0]} AGV preset, CPU ms per update)",
