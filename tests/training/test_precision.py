@@ -125,3 +125,58 @@ def test_dqn_adam_is_fused_on_cpu_and_steps_like_the_for_loop_adam():
             opt.step()
     for a, b in zip(nets[0].parameters(), nets[1].parameters()):
         assert torch.allclose(a, b, atol=1e-6)
+
+
+def _replay(n: int = 256, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.rand(n, 5, 16, 16, generator=g) < 0.05,
+            "action": torch.randint(5, (n,), generator=g),
+            ("next", "observation"): torch.rand(n, 5, 16, 16, generator=g) < 0.05,
+            ("next", "reward"): torch.randn(n, 1, generator=g),
+            ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+        },
+        [n],
+    )
+
+
+def _update_pair(cfg):
+    # the same network, replay and sample order in fp32 and in the fast (bf16) path
+    setups = []
+    for precision in ("fp32", "bf16"):
+        torch.manual_seed(0)
+        net = build_qnet(cfg, 5, 5, (16, 16)).channels_last_().set_precision(precision)
+        buffer = build_replay_buffer(cfg.algo, "cpu")
+        buffer.extend(_replay())
+        setups.append(
+            (net, buffer, *build_dqn_objective(cfg.algo, make_qvalue_actor(net, 5, False)))
+        )
+    return setups
+
+
+def test_bf16_update_computes_the_fp32_loss_and_td_errors_and_still_trains():
+    cfg = TrainConfig()
+    cfg.algo.prioritized = False  # the same uniform sample for both paths
+    cfg.algo.lr = 1e-4
+    (n32, b32, l32, t32, o32), (n16, b16, l16, t16, o16) = _update_pair(cfg)
+    sample = b32.sample(64)
+    first = None
+    for step in range(60):
+        s32, s16 = sample.clone(), sample.clone()
+        loss32 = dqn_update(s32, cfg.algo, n32, l32, o32, t32, b32)["loss"]
+        loss16 = dqn_update(s16, cfg.algo, n16, l16, o16, t16, b16)["loss"]
+        if step == 0:
+            # same weights: the bf16 loss and TD errors are the fp32 ones to bf16 rounding
+            first = float(loss32.detach())
+            assert float(loss16) == pytest.approx(first, rel=0.05)
+            err32, err16 = s32["td_error"], s16["td_error"]
+            assert err16.dtype == torch.float32
+            scale = float(err32.abs().max())
+            assert torch.allclose(err16, err32, rtol=0.05, atol=0.02 * scale)
+    # both fit the fixed sample (the target network is held: hard update every 1000 steps),
+    # and the bf16 run follows the fp32 one step by step
+    last32, last16 = float(loss32.detach()), float(loss16.detach())
+    assert last32 < 0.75 * first and last16 < 0.75 * first
+    assert last16 == pytest.approx(last32, rel=0.05)
