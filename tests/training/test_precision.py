@@ -170,7 +170,7 @@ def test_bf16_update_computes_the_fp32_loss_and_td_errors_and_still_trains():
         if step == 0:
             # same weights: the bf16 loss and TD errors are the fp32 ones to bf16 rounding
             first = float(loss32.detach())
-            assert float(loss16) == pytest.approx(first, rel=0.05)
+            assert float(loss16.detach()) == pytest.approx(first, rel=0.05)
             err32, err16 = s32["td_error"], s16["td_error"]
             assert err16.dtype == torch.float32
             scale = float(err32.abs().max())
