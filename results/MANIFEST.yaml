@@ -12,6 +12,7 @@ scripts:
   - fleet_mix_snn.sh
   - paper_cl_runs.sh
   - algo_compare_runs.sh
+  - run_budget.sh     # sourced by the two run scripts above
 commands:
   - run: nice -n 15 python benchmarks/soak.py --agent-steps 1e7 --train-minutes 30 --sample-seconds 15 --policies random random+filter shortest_path+filter pibt+filter --train-args experiment=paper_1agv logger=none algo.buffer_size=5000 --out results/soak.md
     writes: [soak.md, soak.rss.csv]

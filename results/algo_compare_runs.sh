@@ -10,17 +10,10 @@ set -euo pipefail
 FRAMES=$1; ROOT=$2; shift 2
 if [[ $# -gt 0 ]]; then ALGOS=("$@"); else ALGOS=(ppo ddqn dueling_dqn a2c); fi
 export OMP_NUM_THREADS=1
-reached() {  # the run's summary.json: finished (not interrupted) with at least FRAMES frames
-  python -c 'import json, sys
-try:
-    s = json.load(open(sys.argv[1]))
-except FileNotFoundError:
-    sys.exit(1)
-sys.exit(0 if not s.get("interrupted") and s["frames"] >= int(sys.argv[2]) else 1)' "$1/summary.json" "$FRAMES"
-}
+source "$(dirname "$0")/run_budget.sh"  # reached <run dir> <frames>
 for A in "${ALGOS[@]}"; do
   RUN="$ROOT/algo_${A}_cl10"
-  if reached "$RUN"; then continue; fi
+  if reached "$RUN" "$FRAMES"; then continue; fi
   ARGS=(experiment=paper_1agv algo=$A seed=0 collision.limit=10 algo.total_frames=$FRAMES
         threads=1 progress=false)
   if [[ -d "$RUN/checkpoints" ]]; then

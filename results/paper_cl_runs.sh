@@ -10,18 +10,11 @@ FRAMES=$1; ROOT=$2; shift 2
 if [[ $# -gt 0 ]]; then SIZES=("$@"); else SIZES=(2 4 8); fi
 NICE=${SDQN_NICE:-15}
 export OMP_NUM_THREADS=1
-reached() {  # the run's summary.json: finished (not interrupted) with at least FRAMES frames
-  python -c 'import json, sys
-try:
-    s = json.load(open(sys.argv[1]))
-except FileNotFoundError:
-    sys.exit(1)
-sys.exit(0 if not s.get("interrupted") and s["frames"] >= int(sys.argv[2]) else 1)' "$1/summary.json" "$FRAMES"
-}
+source "$(dirname "$0")/run_budget.sh"  # reached <run dir> <frames>
 for N in "${SIZES[@]}"; do
   for CL in 1 40; do
     RUN="$ROOT/paper_${N}agv_cl${CL}"
-    if reached "$RUN"; then continue; fi
+    if reached "$RUN" "$FRAMES"; then continue; fi
     ARGS=(experiment=paper_${N}agv collision.limit=$CL algo.total_frames=$FRAMES
           eval.every_frames=25088 threads=1 progress=false)
     if [[ -d "$RUN/checkpoints" ]]; then

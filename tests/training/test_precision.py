@@ -46,21 +46,7 @@ def test_bf16_dqn_update_keeps_master_weights_optimizer_and_priorities_fp32():
     cfg = TrainConfig()
     net = build_qnet(cfg, 5, 5, (16, 16)).channels_last_().set_precision("bf16")
     buffer = build_replay_buffer(cfg.algo, "cpu")
-    n = 256
-    g = torch.Generator().manual_seed(0)
-    buffer.extend(
-        TensorDict(
-            {
-                "observation": torch.rand(n, 5, 16, 16, generator=g) < 0.05,
-                "action": torch.randint(5, (n,), generator=g),
-                ("next", "observation"): torch.rand(n, 5, 16, 16, generator=g) < 0.05,
-                ("next", "reward"): torch.randn(n, 1, generator=g),
-                ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
-                ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
-            },
-            [n],
-        )
-    )
+    buffer.extend(_replay())
     loss_module, target, optimizer = build_dqn_objective(
         cfg.algo, make_qvalue_actor(net, 5, multi_agent=False)
     )
