@@ -119,26 +119,24 @@ def test_archive_app_writes_and_fails_cleanly(tmp_path):
     run = _run_dir(tmp_path)
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "sdqn_torchrl.apps.archive", f"source={run}", f"out={out}"]
-    ok = subprocess.run(
-        [*cmd, "files=[eval.csv,export/speck_report.md]"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
-    )
+
+    def archive(files: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [*cmd, f"files={files}"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+        )
+
+    ok = archive("[eval.csv,export/speck_report.md]")
     assert ok.returncode == 0, ok.stderr
     record = json.loads((out / ARCHIVE_NAME).read_text())
     assert record["files"]["eval.csv"]["command"].startswith(
         "python -m sdqn_torchrl.apps.archive source="
     )
     assert not list(tmp_path.glob("*.log"))  # no Hydra log file in the current directory
-    bad = subprocess.run(
-        [*cmd, "files=[missing.csv]"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
-    )
+    bad = archive("[missing.csv]")
     assert bad.returncode == 2
     assert "sdqn-archive: error: not in source=" in bad.stderr and "missing.csv" in bad.stderr
     assert "Traceback" not in bad.stderr

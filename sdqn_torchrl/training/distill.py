@@ -88,9 +88,12 @@ def holdout_split(
             n_heldout = min(max(n_heldout, 1), n - 1)
         heldout_idx, train_idx = perm[:n_heldout], perm[n_heldout:]
         return train_idx, (heldout_idx if n_heldout else train_idx), n_heldout
-    groups = groups.reshape(-1)
+    groups = torch.as_tensor(groups).reshape(-1)
     if groups.numel() != n:
-        raise ValueError(f"groups has {groups.numel()} ids for {n} states; pass one per state")
+        raise ValueError(
+            f"holdout_groups has {groups.numel()} ids for {n} states; pass one per state, "
+            "in the observations' order"
+        )
     ids, inverse = torch.unique(groups, return_inverse=True)
     if fraction > 0 and ids.numel() < 2:
         raise ValueError(
@@ -273,13 +276,6 @@ def distill(
     num_actions = teacher_q.shape[-1]
 
     generator = torch.Generator().manual_seed(int(seed))
-    if holdout_groups is not None:
-        holdout_groups = torch.as_tensor(holdout_groups).reshape(-1)
-        if holdout_groups.numel() != n:
-            raise ValueError(
-                f"holdout_groups has {holdout_groups.numel()} ids for {n} states; pass one id "
-                "per state, in the observations' order"
-            )
     train_idx, eval_idx, n_heldout = holdout_split(
         n, holdout_fraction, generator, groups=holdout_groups
     )

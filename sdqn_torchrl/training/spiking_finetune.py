@@ -146,16 +146,8 @@ def spiking_finetune(
     snn.requires_grad_(True)
 
     generator = torch.Generator().manual_seed(int(seed))
-    if holdout_groups is not None and torch.as_tensor(holdout_groups).numel() != n:
-        raise ValueError(
-            f"holdout_groups has {torch.as_tensor(holdout_groups).numel()} ids for {n} states; "
-            "pass one id per state"
-        )
     train_idx, eval_idx, n_heldout = holdout_split(
-        n,
-        holdout_fraction,
-        generator,
-        groups=None if holdout_groups is None else torch.as_tensor(holdout_groups),
+        n, holdout_fraction, generator, groups=holdout_groups
     )
     eval_obs, eval_labels = obs[eval_idx], labels[eval_idx]
 
