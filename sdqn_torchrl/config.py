@@ -281,6 +281,10 @@ class DistillConfig:
     # (single states, near-copies of training states) or "episode" (whole training episodes:
     # an estimate of the agreement on unseen episodes; the run's held-out split stays untouched)
     holdout_by: str = "state"
+    # more training states: trajectory datasets of the same teacher on other job streams
+    # (run directories or trajectories/ folders collected with another collect.seed); all their
+    # states join the training side, the run's own held-out episodes stay the only measured ones
+    extra_trajectories: list[str] = field(default_factory=list)
 
 
 @dataclass

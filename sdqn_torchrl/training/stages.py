@@ -40,6 +40,7 @@ from sdqn_torchrl.training.checkpointing import CheckpointMismatchError, trained
 from sdqn_torchrl.training.collect import (
     collect_trajectories,
     dataset_settings,
+    extra_training_states,
     load_split,
 )
 from sdqn_torchrl.training.dqn import build_qnet, make_qvalue_actor, seed_everything
@@ -204,6 +205,10 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     teacher_path = trained_ann_path(cfg, run_dir)
     teacher = load_qnet(cfg, teacher_path)
     train, heldout = load_dataset_split(cfg, run_dir)
+    extra_paths = list(getattr(cfg.distill, "extra_trajectories", None) or [])
+    extra = []
+    if extra_paths:
+        train, extra = extra_training_states(cfg, extra_paths, train, teacher)
     student = None
     student_path = run_dir / "student.pt"
     if cfg.distill.init_from == "student":
@@ -315,6 +320,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         "init_from": parent,
         "teacher": {"file": str(teacher_path), "sha256": file_sha256(teacher_path)},
         "dataset": _dataset_record(run_dir),
+        "extra_trajectories": extra,
         "trained_on": {"train_states": len(train), "heldout_states_unused": len(heldout)},
         "summary": describe_lineage({"stages": stages, "init_from": parent}),
     }

@@ -216,6 +216,48 @@ def test_internal_holdout_by_episode(pipeline_run):
         stages.stage_distill(_cfg([*TINY, "distill.holdout_by=job"]), run_dir)
 
 
+def test_extra_trajectories_join_the_training_side_only(pipeline_run, tmp_path):
+    import shutil
+
+    from tensordict import TensorDict
+
+    cfg, run_dir, *_ = pipeline_run
+    other = tmp_path / "other"
+    other.mkdir()
+    for name in ("policy.pt", "policy_best.pt"):
+        if (run_dir / name).exists():
+            shutil.copy(run_dir / name, other / name)
+    stages.stage_collect(_cfg([*TINY, "collect.seed=778"]), other)
+    over = [*TINY, "distill.init_from=student", "distill.holdout_by=episode"]
+    report = stages.stage_distill(_cfg([*over, f"distill.extra_trajectories=[{other}]"]), run_dir)
+    train, heldout = stages.load_dataset_split(cfg, run_dir)
+    # every state of the other collection (both of its sides) is a training state
+    assert report["num_train"] + report["num_heldout"] == len(train) + 200
+    (record,) = report["lineage"]["extra_trajectories"]
+    assert record["collect_seed"] == 778 and record["states"] == 200
+    assert report["lineage"]["trained_on"] == {
+        "train_states": len(train) + 200,
+        "heldout_states_unused": len(heldout),
+    }
+    # the run's own stream (its held-out episodes) is refused
+    with pytest.raises(ValueError, match="collect.seed=777, the job stream of this run"):
+        stages.stage_distill(
+            _cfg([*over, f"distill.extra_trajectories=[{run_dir / 'trajectories'}]"]), run_dir
+        )
+    # labels of another network are refused
+    forged = tmp_path / "forged"
+    shutil.copytree(other / "trajectories", forged)
+    meta = json.loads((forged / "dataset.json").read_text())
+    meta["seed"] = 779
+    (forged / "dataset.json").write_text(json.dumps(meta))
+    states = TensorDict.load_memmap(forged / "states")
+    states["q_values"].add_(1.0)  # memory-mapped: written through to the file
+    with pytest.raises(ValueError, match="not this run's teacher's"):
+        stages.stage_distill(_cfg([*over, f"distill.extra_trajectories=[{forged}]"]), run_dir)
+    with pytest.raises(FileNotFoundError, match="no finished trajectory dataset"):
+        stages.stage_distill(_cfg([*over, f"distill.extra_trajectories=[{tmp_path}]"]), run_dir)
+
+
 def test_a_dataset_collected_differently_is_not_reused(pipeline_run):
     _, run_dir, *_ = pipeline_run
     for override, named in (
