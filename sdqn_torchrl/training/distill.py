@@ -11,6 +11,7 @@ wants. The price: the student keeps the teacher's ranking of the best action onl
 from __future__ import annotations
 
 import copy
+import functools
 import logging
 import math
 import time
@@ -22,7 +23,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from tqdm.auto import tqdm
 
-__all__ = ["bias_free_copy", "distill"]
+__all__ = ["bias_free_copy", "distill", "spike_count_logits"]
 
 logger = logging.getLogger(__name__)
 
@@ -111,6 +112,56 @@ def holdout_split(
     return train_idx, (heldout_idx if n_heldout else train_idx), n_heldout
 
 
+def _floor_ste(value: torch.Tensor, timesteps: int, single_spike: bool) -> torch.Tensor:
+    """``floor(T x) / T`` (at most ``T`` spikes: ``single_spike``) forward, identity backward."""
+    counts = torch.floor(value * timesteps)
+    if single_spike:
+        counts = counts.clamp(max=timesteps)
+    return value + (counts / timesteps - value).detach()
+
+
+def spike_count_logits(
+    net: nn.Module,
+    x: torch.Tensor,
+    timesteps: int,
+    first_layer_scale: float,
+    spike_mode: str = "multi",
+) -> torch.Tensor:
+    """The ANN's forward pass with every ReLU replaced by the IF neurons' spike-count quantisation.
+
+    The converted SNN (``SpikingQNet.from_ann``: IF neurons, threshold 1, subtractive reset,
+    the first layer's weights times ``k``) fed a constant current ``I`` for ``T`` steps emits
+    exactly ``floor(T I)`` spikes, so its rates are multiples of ``1/T``. Here each ReLU output
+    ``r`` becomes ``floor(T r) / T`` (straight-through gradient: the ReLU's), the input is
+    scaled by ``k``, and the output layer is quantised like the SNN's spiking readout; the
+    result is returned as spike counts (x T), the logits of hard-label cross-entropy. Deeper
+    layers get uneven spike trains in the SNN, so this is the SNN's function up to its
+    temporal effects (early spikes, the membrane floor): a cheap proxy (one ANN pass instead
+    of T steps) for quantisation-aware distillation, which ``spiking_finetune`` then finishes
+    on the real SNN.
+
+    Examples:
+        >>> import torch
+        >>> from sdqn_torchrl.modules.qnet import PaperQNet
+        >>> net = PaperQNet(5, 5, bias=False)
+        >>> counts = spike_count_logits(net, torch.rand(2, 5, 16, 16).lt(0.1).float(), 4, 7.0)
+        >>> counts.shape, bool(counts.detach().frac().eq(0).all())
+        (torch.Size([2, 5]), True)
+    """
+    single = spike_mode == "single"
+    layers = [m for m in net.modules() if not list(m.children())]
+    h = x * first_layer_scale
+    for layer in layers:
+        if isinstance(layer, nn.ReLU):
+            h = _floor_ste(torch.relu(h), timesteps, single)
+        else:
+            h = layer(h)
+    # the spiking readout: an IF layer after the last weight layer; its gradient passes
+    # everywhere (a ReLU's would stop at the negative outputs the teacher's action must raise)
+    clipped = torch.relu(h)
+    return (h + (_floor_ste(clipped, timesteps, single) - h).detach()) * timesteps
+
+
 def cross_entropy_epoch(
     logits_fn: Callable[[torch.Tensor], torch.Tensor],
     obs: torch.Tensor,
@@ -172,6 +223,7 @@ def distill(
     seed: int = 0,
     device: str | torch.device | None = None,
     precision: str = "fp32",
+    quantize: dict | None = None,
     progress: bool = True,
 ) -> tuple[nn.Module, dict]:
     """Train a bias-free student to reproduce the teacher's greedy actions.
@@ -208,6 +260,11 @@ def distill(
             AVX-512-BF16, see ``sdqn_torchrl.training.precision``). The held-out agreement
             (hence keep-best) is always measured in fp32, the precision the student is
             converted in.
+        quantize: quantisation-aware distillation for the SNN the student becomes: a dict
+            of ``timesteps``, ``first_layer_scale`` and ``spike_mode`` (``cfg.convert``'s).
+            The training forward passes are :func:`spike_count_logits` (fp32 only), and the
+            held-out agreement (hence keep-best) is the converted SNN's (multi- or
+            single-spike IF neurons, spike readout), not the ANN's.
         progress: show a tqdm bar over epochs.
 
     Returns:
@@ -249,6 +306,20 @@ def distill(
             f"precision must be 'fp32' or 'bf16' (resolve 'auto' with "
             f"sdqn_torchrl.training.precision.resolve_precision), got {precision!r}"
         )
+
+    if quantize is not None:
+        if precision != "fp32":
+            raise ValueError(
+                "quantize= computes spike counts with floor(T x): pass precision='fp32' (bf16 "
+                "rounding would move activations across spike thresholds)"
+            )
+        quantize = {
+            "timesteps": int(quantize["timesteps"]),
+            "first_layer_scale": float(quantize["first_layer_scale"]),
+            "spike_mode": str(quantize.get("spike_mode", "multi")),
+        }
+        if quantize["spike_mode"] not in ("multi", "single"):
+            raise ValueError(f"quantize spike_mode must be 'multi' or 'single', got {quantize}")
 
     nd = _event_ndim(teacher)
     if observations.dim() < nd + 1:
@@ -305,10 +376,19 @@ def distill(
 
     def evaluate() -> tuple[float, float]:
         student.eval()
-        logits = _batched(student, eval_obs, max(batch_size, 1024), device)
+        if quantize is not None:
+            from sdqn_torchrl.modules.snn import SpikingQNet
+
+            snn = SpikingQNet.from_ann(student, readout="spikes", **quantize).to(device)
+            logits = _batched(snn, eval_obs, max(batch_size, 1024), device) * snn.timesteps
+        else:
+            logits = _batched(student, eval_obs, max(batch_size, 1024), device)
         loss = float(nn.functional.cross_entropy(logits, eval_labels))
         return loss, float((logits.argmax(-1) == eval_labels).float().mean())
 
+    forward = (
+        student if quantize is None else functools.partial(spike_count_logits, student, **quantize)
+    )
     initial_loss, initial_agreement = evaluate()
     best = (initial_agreement, 0, copy.deepcopy(student.state_dict()) if keep_best else None)
     history: list[dict] = []
@@ -320,7 +400,7 @@ def distill(
         if low_precision:
             student.set_precision(precision)
         loss_sum, correct = cross_entropy_epoch(
-            student, obs, labels, order, batch_size, optimizer, device, scheduler
+            forward, obs, labels, order, batch_size, optimizer, device, scheduler
         )
         if low_precision:
             student.set_precision("fp32")  # keep-best reads the fp32 agreement
@@ -380,6 +460,7 @@ def distill(
             "seed": int(seed),
             "device": str(device),
             "precision": precision,
+            "quantize": quantize,
         },
     }
     return student.eval(), report

@@ -255,6 +255,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             seed=cfg.seed,
             device=cfg.device,
             precision=precision,
+            quantize=_distill_quantize(cfg),
             progress=cfg.progress,
         )
         stages.append(
@@ -266,6 +267,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "lr_schedule": cfg.distill.lr_schedule,
                 "batch_size": int(cfg.distill.batch_size),
                 "precision": precision,
+                "quantized": _distill_quantize(cfg),
                 "holdout_by": holdout_by,
                 "kept_epoch": int(report["best_epoch"]),
                 "changed_weights": bool(report["best_epoch"] > 0),
@@ -335,6 +337,17 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     )
     atomic_write_json(run_dir / "distill.json", report, default=float)
     return report
+
+
+def _distill_quantize(cfg: Any) -> dict | None:
+    """``distill.quantized``: the SNN settings the distillation quantises for (``cfg.convert``)."""
+    if not getattr(cfg.distill, "quantized", False):
+        return None
+    return {
+        "timesteps": int(cfg.convert.timesteps),
+        "first_layer_scale": float(cfg.convert.first_layer_scale),
+        "spike_mode": str(cfg.convert.spike_mode),
+    }
 
 
 def _subset(data: TensorDictBase, n: int, seed: int) -> TensorDictBase:
