@@ -258,6 +258,17 @@ def test_extra_trajectories_join_the_training_side_only(pipeline_run, tmp_path):
         stages.stage_distill(_cfg([*over, f"distill.extra_trajectories=[{tmp_path}]"]), run_dir)
 
 
+def test_quantized_distillation_is_recorded_with_the_snn_settings(pipeline_run):
+    _, run_dir, *_ = pipeline_run
+    over = [*TINY, "distill.init_from=student", "distill.quantized=true"]
+    report = stages.stage_distill(_cfg(over), run_dir)
+    want = {"timesteps": 4, "first_layer_scale": 7.0, "spike_mode": "multi"}
+    assert report["config"]["quantize"] == want
+    assert report["lineage"]["stages"][0]["quantized"] == want
+    with pytest.raises(ValueError, match="precision='fp32'"):
+        stages.stage_distill(_cfg([*over, "distill.precision=bf16"]), run_dir)
+
+
 def test_a_dataset_collected_differently_is_not_reused(pipeline_run):
     _, run_dir, *_ = pipeline_run
     for override, named in (

@@ -12,7 +12,7 @@ from torch import nn
 from sdqn_torchrl.modules.qnet import PaperQNet
 from sdqn_torchrl.modules.snn import SpikingQNet
 from sdqn_torchrl.training import distill
-from sdqn_torchrl.training.distill import bias_free_copy
+from sdqn_torchrl.training.distill import bias_free_copy, holdout_split, spike_count_logits
 
 GRID = (8, 8)  # the paper's network on a small grid keeps the tests fast
 
@@ -231,3 +231,41 @@ def test_distill_holds_out_whole_episodes():
     assert by_state["config"]["holdout_by"] == "state"
     with pytest.raises(ValueError, match="holdout_groups has 10 ids for 120 states"):
         distill(teacher, states, holdout_groups=torch.arange(10), **kwargs)
+
+
+def test_spike_count_logits_is_the_snn_on_a_constant_current():
+    # one layer + readout: the SNN's first IF layer sees the same current every step, so its
+    # counts are exactly floor(T * k * W x); the proxy must agree with the real SNN there
+    net = nn.Sequential(nn.Conv2d(5, 3, kernel_size=8, bias=False), nn.Flatten())
+    with torch.no_grad():
+        net[0].weight.uniform_(-0.2, 0.2)
+    x = sparse_states(64).float()
+    snn = SpikingQNet.from_ann(net, timesteps=4, first_layer_scale=7.0, engine="sinabs")
+    proxy = spike_count_logits(net, x, 4, 7.0)
+    assert torch.equal(proxy, snn(x) * 4)
+    single = spike_count_logits(net, x, 4, 7.0, spike_mode="single")
+    assert single.max() <= 4 and torch.equal(single, proxy.clamp(max=4))
+    # the gradient passes at the readout, also where an action's count is 0
+    x.requires_grad_(False)
+    out = spike_count_logits(net, x, 4, 7.0)
+    out[:, 0].sum().backward()
+    assert net[0].weight.grad.abs().sum() > 0
+
+
+def test_quantized_distillation_keeps_best_on_the_snn_agreement():
+    states = sparse_states(256)
+    teacher = biased_teacher(states)
+    quantize = {"timesteps": 4, "first_layer_scale": 7.0, "spike_mode": "multi"}
+    student, report = distill(
+        teacher, states, epochs=2, batch_size=32, lr=1e-3, quantize=quantize, progress=False
+    )
+    assert report["config"]["quantize"] == quantize
+    # the reported agreement is the converted SNN's, on the held-out states
+    generator = torch.Generator().manual_seed(0)
+    _, held, _ = holdout_split(256, 0.1, generator)
+    snn = SpikingQNet.from_ann(student, timesteps=4, first_layer_scale=7.0)
+    labels = teacher(states[held].float()).argmax(-1)
+    agreement = float((snn(states[held]).argmax(-1) == labels).float().mean())
+    assert report["final_agreement"] == pytest.approx(agreement)
+    with pytest.raises(ValueError, match="precision='fp32'"):
+        distill(teacher, states, epochs=1, quantize=quantize, precision="bf16")
