@@ -21,7 +21,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from sdqn_torchrl.apps._hydra import CONFIG_PATH
-from sdqn_torchrl.modules.snn import SpikingQNet
+from sdqn_torchrl.snn import SpikingQNet
 from sdqn_torchrl.training.stages import load_dataset_split, load_qnet
 
 

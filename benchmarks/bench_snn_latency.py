@@ -10,7 +10,7 @@ Spike activity matters for an SNN's cost on a chip, so the table reports spikes 
 operations per decision on those states next to the latency (sinabs hooks,
 :func:`sdqn_torchrl.export.energy_report`).
 
-The SNN is :class:`~sdqn_torchrl.modules.snn.SpikingQNet` (fast engine: first layer computed
+The SNN is :class:`~sdqn_torchrl.snn.SpikingQNet` (fast engine: first layer computed
 once, in-place IF updates, cache-sized chunks); the sinabs engine (plain ``sinabs.from_model``
 network over ``B*T`` frames) is timed for reference. The ANN is timed both as one batch and in
 the SNN's chunk size, and the ratio is reported against each (the bar uses the faster ANN).
@@ -37,7 +37,7 @@ from pathlib import Path
 import torch
 
 from sdqn_torchrl.modules.qnet import PaperQNet
-from sdqn_torchrl.modules.snn import SpikingQNet
+from sdqn_torchrl.snn import SpikingQNet
 
 BAR = 4.5
 HERE = Path(__file__).resolve().parent
@@ -124,7 +124,7 @@ def main() -> None:
     )
     snn = snn.eval().to(memory_format=torch.channels_last)
     from sdqn_torchrl.export import energy_report
-    from sdqn_torchrl.modules.snn import conversion_stats
+    from sdqn_torchrl.snn import conversion_stats
 
     activity = energy_report(ann, snn, states.float(), latency_batch_sizes=())
     agreement = conversion_stats(ann, snn, states.float())

@@ -268,7 +268,7 @@ class DistillConfig:
     # forward passes of the distillation epochs: fp32, bf16 autocast, or auto (bf16 where the
     # hardware has it, see training/precision.py); keep-best and conversion stay fp32
     precision: str = "fp32"
-    # SNN-aware fine-tuning after distillation (training/spiking_finetune.py): epochs of
+    # SNN-aware fine-tuning after distillation (snn/finetune.py): epochs of
     # cross-entropy through the converted SNN (cfg.convert's T, k, spike mode); 0 = the paper's
     # recipe (distil, then convert). distill.epochs=0 with init_from=student runs this stage alone.
     snn_epochs: int = 0

@@ -50,7 +50,7 @@ def build_policy(cfg: DictConfig, layout):
         safety = bool(cfg.eval.safety_filter) if safety is None else bool(safety)
         return policy, f"planner: {cfg.planner}", safety
 
-    from sdqn_torchrl.modules.snn import to_spiking_policy
+    from sdqn_torchrl.snn import to_spiking_policy
     from sdqn_torchrl.training.dqn import make_qvalue_actor
     from sdqn_torchrl.training.stages import load_qnet, load_snn, trained_ann_path
 

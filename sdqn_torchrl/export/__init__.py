@@ -1,5 +1,6 @@
 """Neuromorphic export of converted spiking Q-networks: Speck check and configuration, chip
-quantisation, NIR, and energy / latency reports.
+quantisation, NIR, and energy / latency reports (the chip side; the spiking network itself, its
+conversion and its conversion rate live in :mod:`sdqn_torchrl.snn`).
 
 Nothing here imports samna (SynSense's SDK; the PyPI package is a placeholder that pip-installs the
 binary on import) or the ``sinabs.backend.dynapcnn`` package ``__init__`` that imports it, except
@@ -42,15 +43,6 @@ from sdqn_torchrl.export.speck import (
     chip_layers,
     prepare_chip_network,
     speck_report,
-)
-from sdqn_torchrl.export.spiking import (
-    as_sinabs_sequential,
-    avgpool_to_sumpool,
-    conversion_rate,
-    infer_input_shape,
-    infer_num_timesteps,
-    spiking_q_values,
-    tied_fraction,
     with_spiking_readout,
 )
 
@@ -70,18 +62,13 @@ __all__ = [
     "SpeckExport",
     "SpeckLayer",
     "SpeckReport",
-    "as_sinabs_sequential",
-    "avgpool_to_sumpool",
     "check_nir_roundtrip",
     "chip_layers",
-    "conversion_rate",
     "count_macs",
     "discretize_for_speck",
     "energy_report",
     "energy_table",
     "export_nir",
-    "infer_input_shape",
-    "infer_num_timesteps",
     "load_nir",
     "make_speck_config",
     "paper_table_iii_markdown",
@@ -89,8 +76,6 @@ __all__ = [
     "require_real_samna",
     "samna_status",
     "speck_report",
-    "spiking_q_values",
-    "tied_fraction",
     "to_nir_graph",
     "with_spiking_readout",
 ]

@@ -6,8 +6,8 @@ scaled by 1/k^2, then each (conv, IAF) pair shares one scale chosen so that weig
 [-128, 127] and the threshold / lower bound fit 16 bits, and everything is rounded. The result is a
 plain sinabs ``nn.Sequential`` (conv, IAFSqueeze, SumPool2d, ..., Flatten) that runs on the CPU
 exactly like the configuration ``DynapcnnNetwork.make_config`` would upload, so its CR against the
-ANN can be measured with :func:`~sdqn_torchrl.export.spiking.spiking_q_values` and
-:func:`~sdqn_torchrl.export.spiking.conversion_rate`.
+ANN can be measured with :func:`~sdqn_torchrl.snn.spiking_q_values` and
+:func:`~sdqn_torchrl.snn.conversion_rate`.
 """
 
 from __future__ import annotations

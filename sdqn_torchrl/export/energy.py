@@ -22,7 +22,7 @@ import torch
 from sinabs.synopcounter import SNNAnalyzer
 from torch import nn
 
-from sdqn_torchrl.export.spiking import (
+from sdqn_torchrl.snn import (
     as_sinabs_sequential,
     infer_num_timesteps,
     run_frames,

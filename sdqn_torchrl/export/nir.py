@@ -3,7 +3,7 @@
 NIR (the Neuromorphic Intermediate Representation) lets the converted policy move to other
 neuromorphic stacks (Loihi via Lava, SpiNNaker2, Xylo via Rockpool). ``sinabs.to_nir`` has no
 average pooling, so AvgPool2d becomes ``sl.SumPool2d`` with the next layer's weights scaled by 1/k^2
-(:func:`~sdqn_torchrl.export.spiking.avgpool_to_sumpool`); ``nir.write`` needs every convolution's
+(:func:`~sdqn_torchrl.snn.avgpool_to_sumpool`); ``nir.write`` needs every convolution's
 input shape, which is recorded from a forward pass before ``graph.infer_types()``.
 """
 
@@ -24,7 +24,7 @@ import sinabs.layers as sl
 import torch
 from torch import nn
 
-from sdqn_torchrl.export.spiking import (
+from sdqn_torchrl.snn import (
     as_sinabs_sequential,
     avgpool_to_sumpool,
     infer_input_shape,

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import sinabs.layers as sl
 import torch
 from sinabs.validate_memory_speck import ValidateMapping
 from torch import nn
@@ -27,11 +28,13 @@ from sdqn_torchrl.export._sinabs_backend import (
     core_constraints,
     dynapcnn_submodule,
 )
-from sdqn_torchrl.export.spiking import (
+from sdqn_torchrl.snn.sequence import (
+    WEIGHT_LAYERS,
     as_sinabs_sequential,
     infer_input_shape,
     infer_num_timesteps,
-    with_spiking_readout,
+    module_device,
+    pair,
 )
 
 __all__ = [
@@ -42,6 +45,7 @@ __all__ = [
     "chip_layers",
     "prepare_chip_network",
     "speck_report",
+    "with_spiking_readout",
 ]
 
 #: Limits of a Speck CNN core that sinabs does not encode, with their source.
@@ -221,10 +225,50 @@ def _cores(cores: Sequence[int]) -> str:
     return ",".join(str(c) for c in cores) if cores else "none"
 
 
-def _pair(value: Any) -> tuple[int, int]:
-    if isinstance(value, (tuple, list)):
-        return (int(value[0]), int(value[-1]))
-    return (int(value), int(value))
+def with_spiking_readout(seq: nn.Sequential) -> tuple[nn.Sequential, bool]:
+    """Deep copy of ``seq`` whose last weight layer feeds a spiking layer, as the chip requires.
+
+    A Q-network converted without ``add_spiking_output`` ends in a plain convolution (its summed
+    output is the Q-value). Every Speck core is conv -> IAF, so a copy of the last IAF layer is
+    appended (after a final ``Flatten``, as ``sinabs.from_model(add_spiking_output=True)`` does); the
+    chip's Q-values are then output spike counts.
+
+    Returns:
+        ``(copy, appended)``.
+    """
+    seq = copy.deepcopy(seq)
+    modules = list(seq)
+    last_weight = max(
+        (i for i, m in enumerate(modules) if isinstance(m, WEIGHT_LAYERS)), default=-1
+    )
+    spiking = [i for i, m in enumerate(modules) if isinstance(m, sl.IAF)]
+    if last_weight < 0 or not spiking:
+        raise ValueError("The network has no weight layer or no IAF layer; is it a converted SNN?")
+    if spiking[-1] > last_weight:
+        return seq, False
+    template = modules[spiking[-1]]
+
+    def scalar(value):
+        if value is None:
+            return None
+        value = torch.as_tensor(value).detach()
+        if value.numel() != 1:
+            raise ValueError(
+                "Cannot append a spiking readout: the last IAF layer has per-neuron thresholds. "
+                "Convert with sinabs.from_model(..., add_spiking_output=True) instead."
+            )
+        return float(value.reshape(()))
+
+    readout = sl.IAFSqueeze(
+        spike_threshold=torch.tensor(scalar(template.spike_threshold)),
+        spike_fn=template.spike_fn,
+        reset_fn=template.reset_fn,
+        surrogate_grad_fn=template.surrogate_grad_fn,
+        min_v_mem=scalar(template.min_v_mem),
+        num_timesteps=getattr(template, "num_timesteps", None),
+        batch_size=getattr(template, "batch_size", None),
+    ).to(module_device(seq))
+    return nn.Sequential(*modules, readout), True
 
 
 def prepare_chip_network(
@@ -520,7 +564,7 @@ def speck_report(
         module = names[position][0] if len(names) == len(chip.layers) else "?"
         memory = dlayer.memory_summary()
         operation = f"Conv2d {conv.in_channels}->{conv.out_channels} {_hw(conv.kernel_size)}"
-        if _pair(conv.stride) != (1, 1):
+        if pair(conv.stride) != (1, 1):
             operation += f" stride {_hw(conv.stride)}"
         layer = SpeckLayer(
             index=int(index),
@@ -528,10 +572,10 @@ def speck_report(
             operation=operation,
             in_shape=tuple(int(s) for s in dlayer.in_shape),
             neuron_shape=tuple(int(s) for s in dlayer.get_neuron_shape()),
-            kernel_size=_pair(conv.kernel_size),
-            stride=_pair(conv.stride),
-            padding=_pair(conv.padding),
-            pooling=[_pair(p)[0] for p in dlayer.pool],
+            kernel_size=pair(conv.kernel_size),
+            stride=pair(conv.stride),
+            padding=pair(conv.padding),
+            pooling=[pair(p)[0] for p in dlayer.pool],
             destinations=[int(d) for d in chip.destinations.get(index, [])],
             kernel_memory=int(memory["kernel"]),
             neuron_memory=int(memory["neuron"]),

@@ -1,4 +1,4 @@
-"""Networks (the paper's Q-network and baselines), planners and the spiking wrapper."""
+"""Networks (the paper's Q-network and baselines) and planners (the spiking network: ``sdqn_torchrl.snn``)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from sdqn_torchrl.modules.qnet import (
     kaiming_init_,
     paper_trunk,
 )
-from sdqn_torchrl.modules.snn import SpikingQNet, conversion_rate, to_spiking_policy
 
 __all__ = [
     "DuelingQNet",
@@ -22,10 +21,7 @@ __all__ = [
     "PaperValueNet",
     "ShortestPathPolicy",
     "make_planner",
-    "SpikingQNet",
     "TokenPassingPolicy",
-    "conversion_rate",
-    "to_spiking_policy",
     "kaiming_init_",
     "paper_trunk",
 ]

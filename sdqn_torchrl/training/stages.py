@@ -35,7 +35,7 @@ from sdqn_torchrl._io import (
 )
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperQNet
-from sdqn_torchrl.modules.snn import SpikingQNet, conversion_stats, to_spiking_policy
+from sdqn_torchrl.snn import SpikingQNet, conversion_stats, to_spiking_policy
 from sdqn_torchrl.training.checkpointing import CheckpointMismatchError, trained_policy_file
 from sdqn_torchrl.training.collect import (
     collect_trajectories,
@@ -279,7 +279,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
     else:
         report = {"skipped": "distill.epochs=0: continued from the run's student.pt"}
     if cfg.distill.snn_epochs > 0:
-        from sdqn_torchrl.training.spiking_finetune import spiking_finetune
+        from sdqn_torchrl.snn import spiking_finetune
 
         snn_train = _subset(train, int(getattr(cfg.distill, "snn_states", 0)), cfg.seed)
         student, report["snn_finetune"] = spiking_finetune(
@@ -550,6 +550,7 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
 def stage_export(cfg: Any, run_dir: Path) -> dict:
     """Speck compatibility, 8-bit discretisation CR, NIR round trip and energy estimates."""
     from sdqn_torchrl import export
+    from sdqn_torchrl.snn import conversion_rate, spiking_q_values, tied_fraction
 
     if cfg.export.deploy:  # fail before the report work, not after it
         export.require_real_samna()
@@ -567,11 +568,11 @@ def stage_export(cfg: Any, run_dir: Path) -> dict:
     chip_net = export.discretize_for_speck(snn, input_shape=input_shape)
     with torch.no_grad():
         q_teacher = teacher(states)
-        q_float = export.spiking_q_values(snn, states)
-        q_chip = export.spiking_q_values(chip_net, states)
-    result["cr_float"] = export.conversion_rate(q_teacher, q_float)
-    result["cr_discretized"] = export.conversion_rate(q_teacher, q_chip)
-    result["tied_fraction_discretized"] = export.tied_fraction(q_chip)
+        q_float = spiking_q_values(snn, states)
+        q_chip = spiking_q_values(chip_net, states)
+    result["cr_float"] = conversion_rate(q_teacher, q_float)
+    result["cr_discretized"] = conversion_rate(q_teacher, q_chip)
+    result["tied_fraction_discretized"] = tied_fraction(q_chip)
     if cfg.export.nir:
         nir_report = export.export_nir(snn, out / "policy.nir", input_shape=input_shape)
         result["nir_exact"] = bool(nir_report.exact)

@@ -106,7 +106,7 @@ def test_conversion_table_has_the_paper_layout(pipeline_run):
     snn = json.loads((run_dir / "snn.json").read_text())
     assert snn["source"] == "student.pt" and snn["states"] == 40
     # the recorded CR is the tie-aware CR of the deployed SNN on the first held-out states
-    from sdqn_torchrl.modules.snn import conversion_stats
+    from sdqn_torchrl.snn import conversion_stats
 
     _, heldout = stages.load_dataset_split(cfg, run_dir)
     stats = conversion_stats(

@@ -15,8 +15,8 @@ from sdqn_torchrl.export import (
     chip_layers,
     discretize_for_speck,
     prepare_chip_network,
-    spiking_q_values,
 )
+from sdqn_torchrl.snn import spiking_q_values
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,9 @@ from sdqn_torchrl.export import (
     check_nir_roundtrip,
     export_nir,
     load_nir,
-    spiking_q_values,
     to_nir_graph,
 )
+from sdqn_torchrl.snn import spiking_q_values
 
 
 @pytest.fixture(scope="module")

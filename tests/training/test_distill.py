@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from sdqn_torchrl.modules.qnet import PaperQNet
-from sdqn_torchrl.modules.snn import SpikingQNet
+from sdqn_torchrl.snn import SpikingQNet
 from sdqn_torchrl.training import distill
 from sdqn_torchrl.training.distill import bias_free_copy
 

@@ -26,7 +26,11 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from sdqn_torchrl.modules.snn import SpikingQNet
+from sdqn_torchrl.snn.network import SpikingQNet
+from sdqn_torchrl.snn.sequence import WEIGHT_LAYERS
+
+# The distillation loop's training helpers (the same split and epoch as distill): the training
+# package imports sdqn_torchrl.snn, so sdqn_torchrl.snn/__init__ loads this module on first use.
 from sdqn_torchrl.training.distill import (
     _batched,
     _module_device,
@@ -38,11 +42,9 @@ __all__ = ["spiking_finetune"]
 
 logger = logging.getLogger(__name__)
 
-_WEIGHT_LAYERS = (nn.Conv2d, nn.Linear)
-
 
 def _weight_layers(net: nn.Module) -> list[nn.Module]:
-    return [m for m in net.modules() if isinstance(m, _WEIGHT_LAYERS)]
+    return [m for m in net.modules() if isinstance(m, WEIGHT_LAYERS)]
 
 
 def _write_back(snn: SpikingQNet, student: nn.Module, first_layer_scale: float) -> None:

@@ -6,12 +6,11 @@ import copy
 
 import pytest
 import torch
-from test_distill import GRID, biased_teacher, sparse_states
 
 from sdqn_torchrl.modules.qnet import PaperQNet
-from sdqn_torchrl.modules.snn import SpikingQNet
+from sdqn_torchrl.snn import SpikingQNet, spiking_finetune
 from sdqn_torchrl.training.distill import bias_free_copy
-from sdqn_torchrl.training.spiking_finetune import spiking_finetune
+from tests.training.test_distill import GRID, biased_teacher, sparse_states
 
 SETTINGS = dict(timesteps=4, first_layer_scale=7.0, spike_mode="multi", readout="spikes")
 
@@ -97,7 +96,7 @@ def test_bad_inputs_fail_clearly(problem):
 
 def test_each_epoch_is_logged(problem, caplog):
     states, labels, student = problem
-    name = "sdqn_torchrl.training.spiking_finetune"
+    name = "sdqn_torchrl.snn.finetune"
     with caplog.at_level("INFO", logger=name):
         spiking_finetune(copy.deepcopy(student), states[:32], labels[:32], epochs=1, progress=False)
     lines = [r.getMessage() for r in caplog.records if r.name == name]
