@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from sdqn_torchrl._moves import ACTION_DELTAS, STAY
+from sdqn_torchrl._phases import PHASE_IDLE
 
 __all__ = ["PIBTTables", "PIBTPlanner", "pibt_step"]
 
@@ -476,7 +477,7 @@ class PIBTPlanner:
         tgt = target.reshape(-1, n_agents, 2).cpu().numpy().astype(np.int64)
         target_cell = (tgt[..., 0] + 1) * wp + tgt[..., 1] + 1
         load = loaded.reshape(n_envs, n_agents).cpu().numpy().astype(np.bool_)
-        idle = phase.reshape(n_envs, n_agents).cpu().numpy() == 3
+        idle = phase.reshape(n_envs, n_agents).cpu().numpy() == PHASE_IDLE
         if self._shape != (n_envs, n_agents):
             self._shape = (n_envs, n_agents)
             self.elapsed = np.zeros((n_envs, n_agents), dtype=np.int64)

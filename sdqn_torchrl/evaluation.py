@@ -15,6 +15,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from sdqn_torchrl._phases import PHASE_IDLE
+
 __all__ = ["JobMetrics", "evaluate_policy"]
 
 _MIX = 0x9E3779B97F4A7C15 - (1 << 64)  # 64-bit golden-ratio multiplier, as a signed int64
@@ -208,7 +210,7 @@ def evaluate_policy(
         iterator = tqdm(iterator, desc="evaluate", leave=False)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in iterator:
-            busy = flat(td.get(("agents", "phase"))) != 3  # [n, A]
+            busy = flat(td.get(("agents", "phase"))) != PHASE_IDLE  # [n, A]
             before = td.get(("agents", "position"))
             td = policy(td)
             td = env.step(td)

@@ -22,6 +22,7 @@ import torch
 from gymnasium import spaces
 from torchrl.envs.utils import step_mdp
 
+from sdqn_torchrl._phases import PHASE_IDLE
 from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout
 from sdqn_torchrl.envs.layout import LayoutError
 from sdqn_torchrl.transforms import BinaryMapEncoder
@@ -242,7 +243,7 @@ class RMFSGymEnv(gymnasium.Env):
             raise ValueError(
                 f"action values must be in 0..{self.sim.num_actions - 1}, got {action.tolist()}"
             )
-        busy = int((self._td.get(("agents", "phase")).reshape(-1) != 3).sum())
+        busy = int((self._td.get(("agents", "phase")).reshape(-1) != PHASE_IDLE).sum())
         td = self._td.clone(False)
         td.set(("agents", "action"), action.to(self.sim.device))
         td = self.sim.step(td)

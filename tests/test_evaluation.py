@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout
+from sdqn_torchrl.envs import PHASE_IDLE, RMFSEnv, WarehouseLayout
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import ShortestPathPolicy
 
@@ -29,12 +29,14 @@ def _recount(layout, seed: int) -> dict:
     moved = (trace["next", "agents", "position"] != trace["agents", "position"]).any(-1)
     # the step at which each AGV finished its last task (became idle)
     idle_from = [
-        int((phase[:, a] == 3).nonzero()[0, 0]) if (phase[:, a] == 3).any() else makespan
+        int((phase[:, a] == PHASE_IDLE).nonzero()[0, 0])
+        if (phase[:, a] == PHASE_IDLE).any()
+        else makespan
         for a in range(2)
     ]
     return {
         "makespan": makespan,
-        "action_length": int((phase != 3).sum()),
+        "action_length": int((phase != PHASE_IDLE).sum()),
         "moves": int(moved[:makespan].sum()),
         "idle_from": idle_from,
     }

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sdqn_torchrl._phases import PHASE_IDLE, PHASE_NAMES
 from sdqn_torchrl.envs.layout import AISLE, POD, STATION, WALL, WarehouseLayout
 
 __all__ = ["render_frame", "render_annotated_frame", "agv_colours", "write_gif", "write_mp4"]
@@ -122,7 +123,6 @@ _TAB10 = (
 _OVERRIDE = (230, 0, 0)
 _PANEL = (250, 250, 250)
 _TEXT = (20, 20, 20)
-_PHASES = ("to pod", "to station", "returning pod", "idle")
 
 
 def agv_colours(num_agvs: int) -> list[tuple[int, int, int]]:
@@ -235,7 +235,7 @@ def render_annotated_frame(
         )
     inset = max(1, px // 10)
     for i, (tr, tc) in enumerate(targets):
-        if phases[i] == 3:
+        if phases[i] == PHASE_IDLE:
             continue  # idle: the target is the AGV's own cell
         x, y = tc * px, tr * px
         draw.rectangle(
@@ -315,7 +315,7 @@ def render_annotated_frame(
     swatch("cross", _OVERRIDE, "move replaced by safety filter")
     y += 4
     for i in range(listed):
-        leg = _PHASES[phases[i]] if phases[i] is not None else ""
+        leg = PHASE_NAMES[phases[i]] if phases[i] is not None else ""
         state = "loaded" if is_loaded[i] else "unloaded"
         swatch("loaded" if is_loaded[i] else "disc", colours[i], f"AGV {i}: {state}, {leg}")
     if listed < len(agents):

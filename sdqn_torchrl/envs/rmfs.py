@@ -10,11 +10,10 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from sdqn_torchrl._moves import STAY, action_deltas, resolve_conflicts_flat
+from sdqn_torchrl._phases import PHASE_IDLE, PHASE_RETURN, PHASE_TO_POD, PHASE_TO_STATION
 from sdqn_torchrl.envs.layout import AISLE, POD, WALL, LayoutError, WarehouseLayout
 
-__all__ = ["RMFSEnv", "PHASE_TO_POD", "PHASE_TO_STATION", "PHASE_RETURN", "PHASE_IDLE"]
-
-PHASE_TO_POD, PHASE_TO_STATION, PHASE_RETURN, PHASE_IDLE = 0, 1, 2, 3
+__all__ = ["RMFSEnv"]
 
 # The simulation state: plain tensors, replaced (never modified in place) by every step.
 _STATE = frozenset(
@@ -37,6 +36,21 @@ _STATE = frozenset(
         "_move_ok",
         "_mask",
     )
+)
+#: Static tables built once at construction; moved by ``env.to(device)`` like the state.
+_TABLES = (
+    "grid",
+    "pod_cells",
+    "station_cells",
+    "start_cells",
+    "_deltas",
+    "_pod_index",
+    "_nearest_station",
+    "_passable",
+    "_pad_weights",
+    "_offsets",
+    "_strand_component",
+    "_strand_reach",
 )
 
 
@@ -240,6 +254,25 @@ class RMFSEnv(EnvBase):
             self.__dict__[key] = value
         else:
             super().__setattr__(key, value)
+
+    def _apply(self, fn, recurse: bool = True):
+        """Apply ``fn`` to the state and the static tables too (``env.to(device)`` calls this).
+
+        They are plain tensor attributes, not buffers (see ``__setattr__``), so ``nn.Module``
+        would leave them behind; ``EnvBase.to`` moves the specs and sets ``env.device``. The
+        random generator is device-bound: a new one on the new device continues the episode
+        order deterministically (seeded by a draw from the old one).
+        """
+        out = super()._apply(fn, recurse)
+        for name in (*_STATE, *_TABLES):
+            value = self.__dict__.get(name)
+            if isinstance(value, torch.Tensor):
+                self.__dict__[name] = fn(value)
+        device = self._pos.device
+        if self._generator.device != device:
+            seed = int(torch.randint(0, 2**62, (), generator=self._generator))
+            self._generator = torch.Generator(device=device).manual_seed(seed)
+        return out
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:

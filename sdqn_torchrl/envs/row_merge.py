@@ -84,6 +84,13 @@ class RowMergeTransformedEnv(TransformedEnv):
         torch.Size([4, 5])
     """
 
+    # Why a private hook: torchrl 0.15's ``EnvBase.reset`` hands a reset's output to
+    # ``_reset_proc_data(tensordict, tensordict_reset)``, and ``TransformedEnv``'s version is
+    # ``_reset_check_done`` + ``_update_during_reset`` and nothing else; there is no public way to
+    # replace the merge. This override is that body with the row-wise merge. torchrl is pinned to
+    # 0.15.* (pyproject.toml), and tests/envs/test_row_merge.py pins the rest: reset calls the
+    # hook on partial resets, the upstream body is still the one copied here (compared as an AST),
+    # and the outputs equal TransformedEnv's. If torchrl changes the hook, those tests fail.
     def _reset_proc_data(self, tensordict, tensordict_reset):
         self._reset_check_done(tensordict, tensordict_reset)
         if tensordict is not None:

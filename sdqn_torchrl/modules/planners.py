@@ -15,6 +15,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from sdqn_torchrl._moves import STAY, action_deltas, resolve_conflicts
+from sdqn_torchrl._phases import PHASE_IDLE
 from sdqn_torchrl.envs.layout import WarehouseLayout
 
 __all__ = ["PLANNERS", "ShortestPathPolicy", "make_planner", "planner_class"]
@@ -174,7 +175,7 @@ class ShortestPathPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         pos = tensordict.get(self.position_key)
         mask = tensordict.get(self.mask_key)
-        idle = tensordict.get(self.phase_key).reshape(pos.shape[:-1]) == 3
+        idle = tensordict.get(self.phase_key).reshape(pos.shape[:-1]) == PHASE_IDLE
         shortest = self.shortest_moves(tensordict)
         free = mask[..., :STAY]
         free_shortest = shortest & free

@@ -25,13 +25,18 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from sdqn_torchrl._moves import ACTION_DELTAS, STAY
+from sdqn_torchrl._phases import (
+    PHASE_IDLE,
+    PHASE_RETURN,
+    PHASE_TO_POD,
+    PHASE_TO_STATION,
+)
 from sdqn_torchrl.envs.layout import AISLE, POD, STATION, WarehouseLayout
 
 __all__ = ["TokenPassingPolicy"]
 
 _NestedKey = str | tuple[str, ...]
 _INF = 1 << 29  # unreachable distance / "no hold"
-_PHASE_TO_POD, _PHASE_TO_STATION, _PHASE_RETURN, _PHASE_IDLE = 0, 1, 2, 3
 
 
 # ---------------------------------------------------------------------------- numba kernels
@@ -298,14 +303,14 @@ def _tp_step(
         # tasks seen since the last call: the pod a delivering AGV must return to, served pods
         for j in range(num_agents):
             ph = phase[b, j]
-            if ph == _PHASE_TO_STATION:
-                if prev_phase[b, j] == _PHASE_TO_POD and last_t[b] == t - 1:
+            if ph == PHASE_TO_STATION:
+                if prev_phase[b, j] == PHASE_TO_POD and last_t[b] == t - 1:
                     pod_of[b, j] = prev_target[b, j]
-            elif ph == _PHASE_IDLE:
+            elif ph == PHASE_IDLE:
                 pod_of[b, j] = -1
             else:
                 pod_of[b, j] = target[b, j]
-            if prev_phase[b, j] == _PHASE_RETURN and ph != _PHASE_RETURN and last_t[b] == t - 1:
+            if prev_phase[b, j] == PHASE_RETURN and ph != PHASE_RETURN and last_t[b] == t - 1:
                 retired[b, prev_target[b, j]] = True
         # a new job, a skipped step or an AGV that did not follow its plan: plan from scratch
         fresh = t == 0 or last_t[b] != t - 1
@@ -335,7 +340,7 @@ def _tp_step(
             ld = 1 if loaded[b, j] else 0
             nseg, tg0, tg1, ld0, ld1 = 1, target[b, j], -1, ld, ld
             goal_mask = no_park
-            if ph == _PHASE_IDLE:
+            if ph == PHASE_IDLE:
                 # parking rule: stay on a served pod spot that cuts no route, else drive to one
                 if safe_park[here] and retired[b, here]:
                     continue
@@ -347,7 +352,7 @@ def _tp_step(
                     continue
                 goal_mask = park_goal
                 ld0 = ld1 = 0
-            elif ph == _PHASE_TO_STATION and pod_of[b, j] >= 0:
+            elif ph == PHASE_TO_STATION and pod_of[b, j] >= 0:
                 nseg, tg1 = 2, pod_of[b, j]
             if hold_cell[b, j] >= 0 and hold_by[b, here] == j:
                 hold_from[b, here] = _INF

@@ -10,6 +10,8 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Binary, Composite
 from torchrl.envs.transforms import Transform
 
+from sdqn_torchrl._phases import PHASE_IDLE
+
 __all__ = ["BinaryMapEncoder", "CHANNELS", "FLEET_CHANNELS"]
 
 #: Channel names the encoder knows. One-hot planes: ``position``, ``last_position``, ``target``;
@@ -33,7 +35,6 @@ CHANNELS = (
 FLEET_CHANNELS = ("others_loaded", "others_targets", "higher_priority")
 _ONE_HOT = ("position", "last_position", "target")
 _PAIRWISE = FLEET_CHANNELS
-_IDLE_PHASE = 3  # RMFSEnv's phase of an AGV without a task
 
 
 class BinaryMapEncoder(Transform):
@@ -249,7 +250,7 @@ class BinaryMapEncoder(Transform):
         if name == "others_loaded":
             loaded = tensordict.get(self.key_of["loaded"]).reshape(own.shape)
             return own, other & loaded.unsqueeze(-2)
-        busy = tensordict.get(self.phase_key).reshape(own.shape) != _IDLE_PHASE
+        busy = tensordict.get(self.phase_key).reshape(own.shape) != PHASE_IDLE
         if name == "others_targets":
             target = self._flat_index(tensordict.get(self.key_of["target"]))
             return target, other & busy.unsqueeze(-2)

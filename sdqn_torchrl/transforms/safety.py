@@ -12,6 +12,7 @@ from torchrl.envs.transforms import Transform
 
 from sdqn_torchrl import _moves, _pibt
 from sdqn_torchrl._moves import STAY, resolve_conflicts
+from sdqn_torchrl._phases import PHASE_IDLE
 from sdqn_torchrl.transforms._counter import count_spec, reset_count, with_state_entry
 
 __all__ = ["SafetyFilter"]
@@ -249,7 +250,7 @@ class SafetyFilter(Transform):
             preference=preference,
             age_fallback=self.pibt_age_fallback,
         )
-        busy = tensordict.get(keys["phase"]).reshape(action.shape) != 3
+        busy = tensordict.get(keys["phase"]).reshape(action.shape) != PHASE_IDLE
         tensordict.set(self.override_key, ((executed != best) & busy).unsqueeze(-1))
         return executed
 

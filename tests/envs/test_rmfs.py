@@ -207,3 +207,39 @@ def test_render_frame_shows_agents():
     assert frame.shape == (128, 128, 3) and frame.dtype.name == "uint8"
     centre = frame[0 * 8 + 4, 1 * 8 + 4]
     assert tuple(centre) == (40, 90, 220)  # unloaded AGV blue
+
+
+def _tensor_attributes(env: RMFSEnv) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in vars(env).items() if isinstance(v, torch.Tensor)}
+
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_to_device_moves_every_state_tensor(device):
+    env = RMFSEnv("paper", num_agvs=2, batch_size=[3], seed=0, station_assignment="nearest")
+    env.rollout(3, break_when_any_done=False)
+    moved = env.to(device)
+    assert moved is env and env.device == torch.device(device)
+    assert env.observation_spec.device == env.device
+    off = {k: v.device for k, v in _tensor_attributes(env).items() if v.device != env.device}
+    assert not off, f"state left behind by env.to({device!r}): {off}"
+    assert env._generator.device == env.device
+    td = env.rollout(3, break_when_any_done=False)
+    assert td.device == env.device
+
+
+def test_every_tensor_attribute_is_registered_for_to():
+    # env.to(device) short-circuits on the env's own device (torchrl's EnvBase.to), so apply a
+    # function that makes new tensors: every tensor attribute must be replaced, none left behind
+    env = RMFSEnv("paper", num_agvs=2, batch_size=[3], seed=0, station_assignment="nearest")
+    env.reset()
+    before = _tensor_attributes(env)
+    env._apply(lambda t: t.clone())
+    after = _tensor_attributes(env)
+    assert after.keys() == before.keys()
+    kept = sorted(k for k in before if after[k] is before[k])
+    assert not kept, f"not registered in rmfs._STATE / rmfs._TABLES: {kept}"
+    for key in before:
+        assert torch.equal(after[key], before[key]), key

@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import step_mdp
 
-from sdqn_torchrl.envs import POD, LayoutError, RMFSEnv, WarehouseLayout
+from sdqn_torchrl.envs import PHASE_IDLE, PHASE_RETURN, POD, LayoutError, RMFSEnv, WarehouseLayout
 
 
 @st.composite
@@ -89,7 +89,9 @@ def test_invariants_under_random_actions(text, seed, data):
         assert torch.equal(nxt["pod_map"].sum((-1, -2)) + loaded.sum(-1), torch.full((4,), total))
         # pods are returned at most once: the counter never exceeds the pods, and increases by
         # exactly the number of AGVs that finished a return leg
-        drops = nxt["agents", "goal_reached"].squeeze(-1) & (td["agents", "phase"].squeeze(-1) == 2)
+        drops = nxt["agents", "goal_reached"].squeeze(-1) & (
+            td["agents", "phase"].squeeze(-1) == PHASE_RETURN
+        )
         returned_count += drops.sum(-1)
         assert torch.equal(nxt["pods_returned"].squeeze(-1), returned_count)
         assert (returned_count <= total).all()
@@ -115,7 +117,9 @@ def test_metrics_match_a_direct_count(seed):
     legs = torch.zeros(3, dtype=torch.int64)
     for t in range(400):
         active = finished_at < 0
-        busy_steps += torch.where(active, (td["agents", "phase"].squeeze(-1) != 3).sum(-1), 0)
+        busy_steps += torch.where(
+            active, (td["agents", "phase"].squeeze(-1) != PHASE_IDLE).sum(-1), 0
+        )
         td = env2.step(policy(td))
         collisions += torch.where(active, td["next", "agents", "collision"].sum((-1, -2)), 0)
         legs += torch.where(active, td["next", "agents", "goal_reached"].sum((-1, -2)), 0)

@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from torchrl.data import Binary
 from torchrl.envs import TransformedEnv, check_env_specs
 
+from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.transforms import BinaryMapEncoder
 
 
@@ -203,7 +204,7 @@ def fleet_reference(td, grid_shape):
     pos = a["position"].reshape(n, agents, 2)
     target = a["target"].reshape(n, agents, 2)
     loaded = a["loaded"].reshape(n, agents)
-    busy = a["phase"].reshape(n, agents) != 3
+    busy = a["phase"].reshape(n, agents) != PHASE_IDLE
     age = a["goal_age"].reshape(n, agents)
     out = torch.zeros(n, agents, 3, *grid_shape)
     for e in range(n):

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
-from sdqn_torchrl.envs import RMFSEnv
+from sdqn_torchrl.envs import PHASE_IDLE, RMFSEnv
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules.pibt import PIBTPolicy
 from sdqn_torchrl.transforms import SafetyFilter
@@ -108,7 +108,7 @@ def test_shield_never_strands_and_counts_overrides_against_the_best_legal_action
         moved = nxt["agents", "position"] - td["agents", "position"]
         deltas = torch.tensor([[-1, 0], [0, 1], [1, 0], [0, -1], [0, 0]])
         executed = (moved.unsqueeze(-2) == deltas).all(-1).float().argmax(-1)
-        busy = td["agents", "phase"].squeeze(-1) != 3
+        busy = td["agents", "phase"].squeeze(-1) != PHASE_IDLE
         flag = nxt["agents", "safety_override"].squeeze(-1)
         assert torch.equal(flag, (executed != best.argmax(-1)) & busy)
         td = nxt
