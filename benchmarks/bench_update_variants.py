@@ -3,7 +3,7 @@
 A bare Double DQN update of the paper network (batch 64, 1 thread, no replay buffer, fused Adam
 unless noted): online forward with grad, online and target forward without, smooth-L1 loss,
 backward, clip, Adam. Each variant changes one thing against ``bf16 (library)``, the network's
-own bf16 path (:func:`~sdqn_torchrl.modules.qnet.run_low_precision`). Rates are updates/s of
+own bf16 path (:func:`~sdqn_torchrl.modules.low_precision.run_low_precision`). Rates are updates/s of
 process CPU time, best of ``--rounds`` rounds of ``--updates`` updates (the machine is shared).
 
 Run: ``python benchmarks/bench_update_variants.py`` (``--compile`` adds ``torch.compile``, which
@@ -166,7 +166,7 @@ def main() -> None:
         )
     # one no-grad forward pass at batch 64 (what collection and two of the three update passes
     # run): autocast, the library's explicit casts without and with the conv+ReLU fusion
-    import sdqn_torchrl.modules.qnet as qnet
+    import sdqn_torchrl.modules.low_precision as low_precision
 
     net, _ = make("bf16")
     x = bench.x
@@ -180,17 +180,17 @@ def main() -> None:
             net(x)
 
     forward = {}
-    fused = qnet._FUSED
+    fused = low_precision._FUSED
     for name, fn, op in [
         ("bf16 autocast", autocast_forward, fused),
         ("bf16 explicit weight casts, no fusion", library_forward, None),
         ("bf16 explicit weight casts + oneDNN conv+ReLU (library)", library_forward, fused),
     ]:
-        qnet._FUSED = op
+        low_precision._FUSED = op
         try:
             ms = 1e3 / rate(fn, (), args.rounds, 5 * args.updates)
         finally:
-            qnet._FUSED = fused
+            low_precision._FUSED = fused
         forward[name] = ms
     base = results["fp32, channels_last"]
     before = results["fp32, contiguous, for-loop Adam (before issue 15)"]

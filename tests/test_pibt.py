@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sdqn_torchrl._pibt import PIBTPlanner, PIBTTables
+from sdqn_torchrl._pibt import PIBTPlanner
+from sdqn_torchrl._pibt_tables import PIBTTables
 from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout
 
 

@@ -10,6 +10,15 @@ from pathlib import Path
 
 import torch
 
+from sdqn_torchrl.envs._grid_graph import (
+    UNREACHABLE,
+    component_labels,
+    component_reach,
+    distance_fields_of,
+    flood,
+    neighbour_labels,
+)
+
 __all__ = ["WarehouseLayout", "LayoutError", "AISLE", "POD", "STATION", "WALL", "LEGEND"]
 
 AISLE, POD, STATION, WALL = 0, 1, 2, 3
@@ -20,7 +29,6 @@ AISLE, POD, STATION, WALL = 0, 1, 2, 3
 #: (``# P.P.#``) is an error naming the cell, never a row silently dropped as a comment.
 LEGEND = {".": AISLE, "@": AISLE, "P": POD, "S": STATION, "#": WALL}
 _CELL_NAMES = {AISLE: "aisle", POD: "pod storage spot", STATION: "picking station", WALL: "wall"}
-_UNREACHABLE = 1 << 30
 
 
 def _is_comment(line: str) -> bool:
@@ -30,14 +38,6 @@ def _is_comment(line: str) -> bool:
 
 class LayoutError(ValueError):
     """A warehouse map that cannot be used; the message names the cell or row and the fix."""
-
-
-def _neighbour_min(dist: torch.Tensor) -> torch.Tensor:
-    """Minimum over the 4-neighbourhood of ``dist`` ``[..., H, W]`` (out of grid = unreachable)."""
-    pad = torch.nn.functional.pad(dist, (1, 1, 1, 1), value=_UNREACHABLE)
-    return torch.stack(
-        [pad[..., :-2, 1:-1], pad[..., 2:, 1:-1], pad[..., 1:-1, :-2], pad[..., 1:-1, 2:]]
-    ).amin(0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,74 +181,12 @@ class WarehouseLayout:
             >>> big.shape, big.num_pods, len(big.start_cells)
             ((64, 64), 1764, 128)
         """
-        for label, value in (("block_rows", block_rows), ("block_cols", block_cols)):
-            if not isinstance(value, int) or value < 1:
-                raise LayoutError(f"{label} must be a positive integer, got {value!r}")
-        if len(block_shape) != 2 or not all(isinstance(v, int) and v >= 1 for v in block_shape):
-            raise LayoutError(
-                f"block_shape must be two positive integers (pod rows, pod cols), got "
-                f"{block_shape!r}"
-            )
-        if not isinstance(aisle_width, int) or aisle_width < 1:
-            raise LayoutError(f"aisle_width must be a positive integer, got {aisle_width!r}")
-        bh, bw = block_shape
-        w = aisle_width
-        height, width = block_rows * (bh + w) + w, block_cols * (bw + w) + w
-        name = name or f"grid_{height}x{width}"
-        cells = torch.full((height, width), AISLE, dtype=torch.int64)
-        for i in range(block_rows):
-            for j in range(block_cols):
-                r, c = w + i * (bh + w), w + j * (bw + w)
-                cells[r : r + bh, c : c + bw] = POD
-        # where the interior column aisles meet the bottom row (their leftmost column)
-        ends = [(height - 1, j * (bw + w)) for j in range(1, block_cols)]
-        if stations is None:
-            stations = len(ends)
-        if isinstance(stations, int):
-            if not 1 <= stations <= len(ends):
-                raise LayoutError(
-                    f"layout {name!r}: {stations} stations requested but the bottom aisle has "
-                    f"{len(ends)} column-aisle ends (block_cols - 1); give 1..{len(ends)} or "
-                    f"explicit (row, col) cells"
-                )
-            pick = [int((k + 0.5) * len(ends) / stations) for k in range(stations)]
-            station_cells = [ends[k] for k in pick]
-        else:
-            station_cells = [tuple(int(v) for v in cell) for cell in stations]
-        for r, c in station_cells:
-            if not (0 <= r < height and 0 <= c < width) or int(cells[r, c]) != AISLE:
-                raise LayoutError(
-                    f"layout {name!r}: station ({r}, {c}) is not an aisle cell of the "
-                    f"{height}x{width} map"
-                )
-            cells[r, c] = STATION
-        if isinstance(start_cells, int):
-            # aisle cells above pod columns on the first row of every horizontal aisle band
-            # (not the bottom band: the stations' row), top band first
-            candidates = [
-                (i * (bh + w), w + j * (bw + w) + k)
-                for i in range(block_rows)
-                for j in range(block_cols)
-                for k in range(bw)
-            ]
-            if not 0 <= start_cells <= len(candidates):
-                raise LayoutError(
-                    f"layout {name!r}: {start_cells} start cells requested but the map has "
-                    f"{len(candidates)} start positions (aisle cells above pod columns); use "
-                    f"more blocks or explicit (row, col) cells"
-                )
-            start = candidates[:start_cells]
-        else:
-            # reading order, as the '@' cells of a text map: to_ascii() round-trips
-            start = sorted(tuple(int(v) for v in cell) for cell in start_cells)
-        for r, c in start:
-            if not (0 <= r < height and 0 <= c < width) or int(cells[r, c]) != AISLE:
-                raise LayoutError(
-                    f"layout {name!r}: start cell ({r}, {c}) is not an aisle cell of the "
-                    f"{height}x{width} map"
-                )
-        if len(set(start)) != len(start):
-            raise LayoutError(f"layout {name!r}: start cells must be distinct, got {start}")
+        # the generator builds cells with this module's constants: imported here, not at the top
+        from sdqn_torchrl.envs._layout_generator import block_grid
+
+        cells, start, name = block_grid(
+            block_rows, block_cols, block_shape, aisle_width, stations, start_cells, name
+        )
         return cls(cells, tuple(start), name).validate()
 
     @classmethod
@@ -326,22 +264,7 @@ class WarehouseLayout:
         return self._cached(("dist", bool(loaded)), lambda: self._compute_distances(loaded))
 
     def _compute_distances(self, loaded: bool) -> torch.Tensor:
-        height, width = self.shape
-        n = height * width
-        eye = torch.eye(n, dtype=torch.bool).reshape(n, height, width)
-        enterable = self.passable(loaded).unsqueeze(0) | eye  # [T, H, W]
-        dist = torch.full((n, height, width), _UNREACHABLE, dtype=torch.int64)
-        dist[eye] = 0
-        visited, frontier = eye.clone(), eye
-        # Breadth-first search backwards from every target at once, on boolean frontiers: a cell
-        # is at distance d if a neighbour at distance d - 1 may be entered.
-        for d in range(1, n + 1):
-            frontier = _dilate(frontier & enterable) & ~visited
-            if not bool(frontier.any()):
-                break
-            dist[frontier] = d
-            visited |= frontier
-        return dist
+        return distance_fields_of(self.passable(loaded))
 
     def loaded_reach(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Which targets a loaded AGV can still reach, as a compact layout-derived table.
@@ -370,29 +293,7 @@ class WarehouseLayout:
         return self._cached("loaded_reach", self._compute_loaded_reach)
 
     def _compute_loaded_reach(self) -> tuple[torch.Tensor, torch.Tensor]:
-        height, width = self.shape
-        aisle = self.grid == AISLE
-        label = _component_labels(aisle)  # smallest flat index per component, else unreachable
-        ids, component = torch.unique(label[aisle], return_inverse=True)
-        k = int(ids.numel())
-        comp = torch.full((height, width), k, dtype=torch.int64)
-        comp[aisle] = component
-        # labels of each cell and its 4 neighbours -> component ids (k for none)
-        pad = torch.nn.functional.pad(comp, (1, 1, 1, 1), value=k)
-        near = torch.stack(
-            [
-                pad[1:-1, 1:-1],
-                pad[:-2, 1:-1],
-                pad[2:, 1:-1],
-                pad[1:-1, :-2],
-                pad[1:-1, 2:],
-            ],
-            dim=-1,
-        ).reshape(height * width, 5)
-        reach = torch.zeros(height * width, k + 1, dtype=torch.bool)
-        reach.scatter_(1, near, True)
-        reach[:, k] = True
-        return comp, reach
+        return component_reach(self.grid == AISLE)
 
     def distance(self, source: tuple[int, int], target: tuple[int, int], loaded: bool) -> int:
         """Moves from ``source`` to ``target`` (``2**30`` if unreachable)."""
@@ -462,15 +363,15 @@ class WarehouseLayout:
                 )
         # Flood fills, not all-pairs distances: validation must stay cheap on large maps.
         sources = list(self.start_cells) or [tuple(self.cells_of(AISLE)[0].tolist())]
-        unloaded_reach = _flood(self.passable(loaded=False), sources[0])
-        aisle_label = _component_labels(self.grid == AISLE)
+        unloaded_reach = flood(self.passable(loaded=False), sources[0])
+        aisle_label = component_labels(self.grid == AISLE)
         pods, stations = self.pod_cells, self.station_cells
-        pod_labels = _neighbour_labels(aisle_label, pods)  # [P, 4]
-        station_labels = _neighbour_labels(aisle_label, stations)  # [S, 4]
+        pod_labels = neighbour_labels(aisle_label, pods)  # [P, 4]
+        station_labels = neighbour_labels(aisle_label, stations)  # [S, 4]
         shared = (
             (
                 (pod_labels[:, None, :, None] == station_labels[None, :, None, :])
-                & (pod_labels[:, None, :, None] < _UNREACHABLE)
+                & (pod_labels[:, None, :, None] < UNREACHABLE)
             )
             .any(-1)
             .any(-1)
@@ -520,42 +421,6 @@ class WarehouseLayout:
             f"WarehouseLayout(name={self.name!r}, shape=({height}, {width}), pods={self.num_pods}, "
             f"stations={self.num_stations}, start_cells={len(self.start_cells)})"
         )
-
-
-def _dilate(mask: torch.Tensor) -> torch.Tensor:
-    """Cells with a 4-neighbour in ``mask`` ``[..., H, W]``."""
-    pad = torch.nn.functional.pad(mask, (1, 1, 1, 1), value=False)
-    return pad[..., :-2, 1:-1] | pad[..., 2:, 1:-1] | pad[..., 1:-1, :-2] | pad[..., 1:-1, 2:]
-
-
-def _flood(passable: torch.Tensor, source: tuple[int, int]) -> torch.Tensor:
-    """``[H, W]`` bool: cells reachable from ``source`` through ``passable`` cells."""
-    reach = torch.zeros_like(passable)
-    reach[source] = True
-    while True:
-        grown = reach | (_neighbour_min((~reach).to(torch.int64)) == 0) & passable
-        if torch.equal(grown, reach):
-            return reach
-        reach = grown
-
-
-def _component_labels(mask: torch.Tensor) -> torch.Tensor:
-    """Connected components of ``mask`` (4-neighbourhood): the smallest cell index of each."""
-    height, width = mask.shape
-    index = torch.arange(height * width).reshape(height, width)
-    label = torch.where(mask, index, _UNREACHABLE)
-    while True:
-        new = torch.where(mask, torch.minimum(label, _neighbour_min(label)), _UNREACHABLE)
-        if torch.equal(new, label):
-            return label
-        label = new
-
-
-def _neighbour_labels(label: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
-    """``[K, 4]`` labels of the four neighbours of each cell (unreachable off the grid)."""
-    pad = torch.nn.functional.pad(label, (1, 1, 1, 1), value=_UNREACHABLE)
-    r, c = cells[:, 0] + 1, cells[:, 1] + 1
-    return torch.stack([pad[r - 1, c], pad[r + 1, c], pad[r, c - 1], pad[r, c + 1]], dim=-1)
 
 
 @functools.cache

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from sdqn_torchrl._moves import STAY, action_deltas, resolve_conflicts_flat
-from sdqn_torchrl._phases import PHASE_IDLE, PHASE_RETURN, PHASE_TO_POD, PHASE_TO_STATION
-from sdqn_torchrl.envs.layout import AISLE, POD, WALL, LayoutError, WarehouseLayout
+from sdqn_torchrl._phases import PHASE_IDLE
+from sdqn_torchrl.envs._rmfs_moves import MovementRules
+from sdqn_torchrl.envs._rmfs_specs import rmfs_specs
+from sdqn_torchrl.envs._rmfs_tasks import TaskAssignment
+from sdqn_torchrl.envs.layout import POD, LayoutError, WarehouseLayout
 
 __all__ = ["RMFSEnv"]
 
@@ -54,7 +56,7 @@ _TABLES = (
 )
 
 
-class RMFSEnv(EnvBase):
+class RMFSEnv(MovementRules, TaskAssignment, EnvBase):
     """A robotic mobile fulfillment system: AGVs fetch pods, bring them to stations, return them.
 
     ``batch_size=[N]`` simulates ``N`` independent warehouses in one tensor program; every step is
@@ -205,47 +207,16 @@ class RMFSEnv(EnvBase):
             self._nearest_station = dist[st_idx][:, pods[:, 0], pods[:, 1]].argmin(0).to(dev)
         self._make_lookup_tables()
         self._generator = torch.Generator(device=dev)
-        self._make_specs()
+        (
+            self.full_observation_spec_unbatched,
+            self.full_action_spec_unbatched,
+            self.full_reward_spec_unbatched,
+            self.full_done_spec_unbatched,
+        ) = rmfs_specs(self.layout.shape, num_agvs, self.layout.num_pods, num_actions, dev)
         self._init_state()
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
-
-    def _make_lookup_tables(self) -> None:
-        """Static tables that turn the movement rules into a few gathers per step.
-
-        Cells are addressed internally by their flat index in the grid padded with one ring of
-        walls (``(r + 1) * (W + 2) + c + 1``): a move is then ``cell + offset[action]`` and
-        leaving the grid lands on a wall, so no bounds checks or clamps are needed.
-        """
-        height, width = self.layout.shape
-        dev = self.device
-        padded = torch.full((height + 2, width + 2), WALL, dtype=torch.int64)
-        padded[1:-1, 1:-1] = self.layout.grid
-        padded = padded.flatten()
-        self._pad_width = width + 2
-        self._pad_cells = padded.numel()
-        # [2 * cells]: may an unloaded (first half) / loaded (second half) AGV enter the cell when
-        # it is not its target; the target itself is always enterable (it is never a wall:
-        # targets are pod spots, stations or the AGV's own cell)
-        self._passable = torch.cat([(padded == AISLE) | (padded == POD), padded == AISLE]).to(dev)
-        self._pad_weights = torch.tensor([self._pad_width, 1], dtype=torch.int64, device=dev)
-        self._offsets = (self._deltas * self._pad_weights).sum(-1)
-        # stranding: aisle component of every padded cell (K elsewhere) and, per padded target
-        # cell, the components it can be reached from loaded (flat [pad_cells * (K + 1)])
-        component, reach = self.layout.loaded_reach()
-        k = reach.shape[1]
-        comp_pad = torch.full((height + 2, width + 2), k - 1, dtype=torch.int64)
-        comp_pad[1:-1, 1:-1] = component
-        reach_pad = torch.ones(height + 2, width + 2, k, dtype=torch.bool)
-        reach_pad[1:-1, 1:-1] = reach.view(height, width, k)
-        self._strand_width = k
-        self._strand_component = comp_pad.flatten().to(dev)
-        self._strand_reach = reach_pad.flatten().to(dev)
-
-    def _padded_cell(self, cells: torch.Tensor) -> torch.Tensor:
-        """``[..., 2]`` (row, col) -> ``[...]`` flat index in the wall-padded grid."""
-        return (cells * self._pad_weights).sum(-1) + (self._pad_width + 1)
 
     def __setattr__(self, key: str, value) -> None:
         # State tensors go straight into __dict__: nn.Module.__setattr__'s parameter/buffer
@@ -273,76 +244,6 @@ class RMFSEnv(EnvBase):
             seed = int(torch.randint(0, 2**62, (), generator=self._generator))
             self._generator = torch.Generator(device=device).manual_seed(seed)
         return out
-
-    # ------------------------------------------------------------------ specs
-    def _make_specs(self) -> None:
-        height, width = self.layout.shape
-        agents, dev = self.num_agvs, self.device
-        high = torch.tensor([height - 1, width - 1], dtype=torch.int64).expand(agents, 2)
-
-        def cell_spec() -> Bounded:
-            return Bounded(
-                low=torch.zeros(agents, 2, dtype=torch.int64),
-                high=high.clone(),
-                shape=(agents, 2),
-                dtype=torch.int64,
-                device=dev,
-            )
-
-        def flag(shape=(agents, 1)) -> Binary:
-            return Binary(n=shape[-1], shape=shape, dtype=torch.bool, device=dev)
-
-        self.full_observation_spec_unbatched = Composite(
-            agents=Composite(
-                position=cell_spec(),
-                last_position=cell_spec(),
-                target=cell_spec(),
-                loaded=flag(),
-                phase=Bounded(0, PHASE_IDLE, shape=(agents, 1), dtype=torch.int64, device=dev),
-                action_mask=flag((agents, 5)),
-                collision=flag(),
-                goal_reached=flag(),
-                shape=(agents,),
-                device=dev,
-            ),
-            pod_map=flag((height, width)),
-            pods_returned=Bounded(
-                0, self.layout.num_pods, shape=(1,), dtype=torch.int64, device=dev
-            ),
-            job_steps=Unbounded(shape=(1,), dtype=torch.int64, device=dev),
-            device=dev,
-        )
-        self.full_action_spec_unbatched = Composite(
-            agents=Composite(
-                action=Categorical(
-                    self.num_actions, shape=(agents,), dtype=torch.int64, device=dev
-                ),
-                shape=(agents,),
-                device=dev,
-            ),
-            device=dev,
-        )
-        self.full_reward_spec_unbatched = Composite(
-            agents=Composite(
-                reward=Unbounded(shape=(agents, 1), dtype=torch.float32, device=dev),
-                shape=(agents,),
-                device=dev,
-            ),
-            device=dev,
-        )
-        bool_flag = lambda shape: Categorical(2, shape=shape, dtype=torch.bool, device=dev)  # noqa: E731
-        self.full_done_spec_unbatched = Composite(
-            done=bool_flag((1,)),
-            terminated=bool_flag((1,)),
-            truncated=bool_flag((1,)),
-            agents=Composite(
-                done=bool_flag((agents, 1)),
-                terminated=bool_flag((agents, 1)),
-                shape=(agents,),
-                device=dev,
-            ),
-            device=dev,
-        )
 
     # ------------------------------------------------------------------ state
     def _init_state(self) -> None:
@@ -374,90 +275,6 @@ class RMFSEnv(EnvBase):
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self._generator.manual_seed(int(seed) % (2**63))
-
-    # ------------------------------------------------------------------ helpers
-    def _assign_tasks(self, need: torch.Tensor) -> None:
-        """Give the next pods of the job to the agents in ``need`` ``[n, A]`` (vectorised)."""
-        pods = self.layout.num_pods
-        rank = need.cumsum(-1) - 1  # order among the needing agents of one env
-        slot = self._next_task.unsqueeze(-1) + rank
-        has_task = need & (slot < pods)
-        pod = self._order.gather(-1, slot.clamp(max=pods - 1))
-        self._task = torch.where(has_task, pod, self._task)
-        self._phase = torch.where(
-            has_task, PHASE_TO_POD, torch.where(need, PHASE_IDLE, self._phase)
-        )
-        # index_select: much cheaper than advanced indexing on CPU
-        pod_cell = self.pod_cells.index_select(0, self._task.flatten()).view_as(self._target)
-        self._target = torch.where(
-            has_task.unsqueeze(-1),
-            pod_cell,
-            torch.where(need.unsqueeze(-1), self._pos, self._target),
-        )
-        self._next_task = self._next_task + need.sum(-1)
-        self._next_task = self._next_task.clamp(max=pods)
-        self._target_cell = self._padded_cell(self._target)
-
-    def _assign_rows(self, rows: torch.Tensor) -> None:
-        """:meth:`_assign_tasks` for whole envs ``rows`` just reset (job order drawn, counters 0).
-
-        Same result as ``_assign_tasks(need)`` with ``need`` True on these rows, computed on the
-        ``[k, A]`` rows only: a partial reset then costs O(k), not O(N).
-        """
-        k, a, pods = rows.numel(), self.num_agvs, self.layout.num_pods
-        slot = torch.arange(a, device=self.device)  # rank among the agents; next_task is 0
-        has_task = slot < pods
-        pod = self._order.index_select(0, rows)[:, : min(a, pods)]
-        if a > pods:  # more AGVs than pods: the extra ones keep their old task and idle
-            pod = torch.cat([pod, self._task.index_select(0, rows)[:, pods:]], -1)
-        phase = torch.where(has_task, PHASE_TO_POD, PHASE_IDLE).expand(k, a)
-        pod_cell = self.pod_cells.index_select(0, pod.flatten()).view(k, a, 2)
-        starts = self.start_cells.unsqueeze(0).expand(k, -1, -1)
-        target = torch.where(has_task.unsqueeze(-1), pod_cell, starts)
-        self._task = self._task.index_copy(0, rows, pod)
-        self._phase = self._phase.index_copy(0, rows, phase)
-        self._target = self._target.index_copy(0, rows, target)
-        self._next_task = self._next_task.index_fill(0, rows, min(a, pods))
-        self._target_cell = self._padded_cell(self._target)
-
-    def _action_mask(self, rows: torch.Tensor | None = None) -> torch.Tensor:
-        """``[n, A, 5]`` mask of the current state; also caches the static part for the step.
-
-        With ``rows``, only those envs changed since the last call (a partial reset): the
-        cached mask of the others is still exact and only the rows are recomputed.
-        """
-        if rows is None:
-            self._move_ok, self._mask = self._mask_of(self._cell, self._loaded, self._target_cell)
-        else:
-            ok, mask = self._mask_of(
-                self._cell.index_select(0, rows),
-                self._loaded.index_select(0, rows),
-                self._target_cell.index_select(0, rows),
-            )
-            self._move_ok = self._move_ok.index_copy(0, rows, ok)
-            self._mask = self._mask.index_copy(0, rows, mask)
-        return self._mask
-
-    def _mask_of(self, cell: torch.Tensor, loaded: torch.Tensor, target_cell: torch.Tensor):
-        """(static ``ok``, ``action_mask``) ``[k, A, 5]`` for agents in padded ``cell`` ``[k, A]``."""
-        k, cells = cell.shape[0], self._pad_cells
-        neighbour = cell.unsqueeze(-1) + self._offsets  # [k, A, 5]
-        table = neighbour + loaded.unsqueeze(-1) * cells  # loaded AGVs: 2nd half of the table
-        ok = self._passable.take(table) | (neighbour == target_cell.unsqueeze(-1))
-        occupied = torch.zeros(k, cells, dtype=torch.bool, device=self.device)
-        occupied.scatter_(1, cell, True)
-        taken = occupied.gather(1, neighbour.flatten(1)).view_as(ok)
-        if self.mask_stranding:
-            # a loaded AGV's move is refused when the entered cell's aisle component cannot
-            # reach its target (non-aisle cells map to an always-True column)
-            reach = self._strand_reach.take(
-                target_cell.unsqueeze(-1) * self._strand_width
-                + self._strand_component.take(neighbour)
-            )
-            taken = taken | (loaded.unsqueeze(-1) & ~reach)
-        mask = ok > taken  # ok and not taken
-        mask[..., STAY] = True
-        return ok, mask
 
     def _observation(
         self, rows: torch.Tensor | None = None, agents: dict | None = None, root: dict | None = None
@@ -585,79 +402,6 @@ class RMFSEnv(EnvBase):
             },
             root={"done": done, "terminated": terminated, "truncated": truncated},
         )
-
-    def _gather_move_ok(self, action: torch.Tensor) -> torch.Tensor:
-        """``_move_ok`` at ``action`` ``[n, A]``; a clear error for actions outside ``0..4``.
-
-        No ``.item()`` on the hot path: on CPU the gather's own bounds check raises (and is
-        re-raised with the message below), on other devices ``torch._assert_async`` checks the
-        range without waiting for the device. (``_offsets.take`` afterwards would wrap a
-        negative action silently, so the check must come first.)
-        """
-        if action.device.type != "cpu":
-            torch._assert_async(
-                ((action >= 0) & (action <= STAY)).all(),
-                f"('agents', 'action') must be in 0..{STAY} (up, right, down, left, stay)",
-            )
-        try:
-            return self._move_ok.gather(-1, action.unsqueeze(-1)).squeeze(-1)
-        except RuntimeError as err:
-            raise ValueError(
-                f"('agents', 'action') must be in 0..{STAY} (up, right, down, left, stay), got "
-                f"values {action.unique().tolist()}"
-            ) from err
-
-    def _advance_tasks(self, goal: torch.Tensor) -> None:
-        """Leg ends: lift / deliver / put down the pod of every agent in ``goal`` ``[n, A]``.
-
-        Goals are rare (a few agents per step in a large batch), so the work is done on the
-        list of agents that reached their target and written back with out-of-place
-        ``index_copy``: no full-batch masked updates.
-        """
-        n, a = goal.shape
-        if self.station_assignment == "random":
-            # drawn every step for every agent, used or not: keeps the generator stream fixed
-            station = torch.randint(
-                self.layout.num_stations, (n, a), generator=self._generator, device=self.device
-            )
-        agent = goal.flatten().nonzero().squeeze(-1)  # flat agent ids
-        if agent.numel() == 0:
-            return
-        env = agent // a
-        phase = self._phase.flatten().index_select(0, agent)
-        task = self._task.flatten().index_select(0, agent)
-        pod_cell = self.pod_cells.index_select(0, task)  # [k, 2]
-        lift = phase == PHASE_TO_POD  # leg 1 done: lift the pod, head to a station
-        at_station = phase == PHASE_TO_STATION  # leg 2 done: bring it back
-        drop = phase == PHASE_RETURN  # leg 3 done: put it down, count it, next task
-        if self.station_assignment == "random":
-            station = station.flatten().index_select(0, agent)
-        else:
-            station = self._nearest_station.index_select(0, task)
-        # pod map: lifted pods leave their spot, returned ones are back
-        height, width = self.layout.shape
-        moved = lift | drop
-        spot = (env * (height * width) + pod_cell[:, 0] * width + pod_cell[:, 1])[moved]
-        self._pod_map = (
-            self._pod_map.flatten().index_put((spot,), drop[moved]).view_as(self._pod_map)
-        )
-        self._returned = self._returned.index_add(0, env, drop.long())
-        loaded = (self._loaded.flatten().index_select(0, agent) | lift) & ~drop
-        self._loaded = self._loaded.flatten().index_copy(0, agent, loaded).view(n, a)
-        target = self._target.view(-1, 2).index_select(0, agent)
-        target = torch.where(
-            lift.unsqueeze(-1),
-            self.station_cells.index_select(0, station),
-            torch.where(at_station.unsqueeze(-1), pod_cell, target),
-        )
-        self._target = self._target.view(-1, 2).index_copy(0, agent, target).view(n, a, 2)
-        self._target_cell = self._padded_cell(self._target)
-        phase = torch.where(lift, PHASE_TO_STATION, torch.where(at_station, PHASE_RETURN, phase))
-        self._phase = self._phase.flatten().index_copy(0, agent, phase).view(n, a)
-        # a read on CPU, and only on steps with a goal: cheaper than assigning for no one
-        if bool(drop.any()):
-            need = torch.zeros(n * a, dtype=torch.bool, device=self.device)
-            self._assign_tasks(need.index_fill(0, agent[drop], True).view(n, a))
 
     # ------------------------------------------------------------------ rendering
     def render(self, env_index: int = 0, cell_pixels: int = 16):

@@ -9,6 +9,7 @@ binary on import) or the ``sinabs.backend.dynapcnn`` package ``__init__`` that i
 
 from __future__ import annotations
 
+from sdqn_torchrl.export.chip_network import chip_layers, prepare_chip_network, with_spiking_readout
 from sdqn_torchrl.export.deploy import SpeckExport, make_speck_config
 from sdqn_torchrl.export.discretize import STATE_BITS, WEIGHT_BITS, discretize_for_speck
 from sdqn_torchrl.export.energy import (
@@ -35,16 +36,8 @@ from sdqn_torchrl.export.samna_check import (
     require_real_samna,
     samna_status,
 )
-from sdqn_torchrl.export.speck import (
-    SPECK_DATASHEET_LIMITS,
-    SpeckCore,
-    SpeckLayer,
-    SpeckReport,
-    chip_layers,
-    prepare_chip_network,
-    speck_report,
-    with_spiking_readout,
-)
+from sdqn_torchrl.export.speck import SpeckReport, speck_report
+from sdqn_torchrl.export.speck_limits import SPECK_DATASHEET_LIMITS, SpeckCore, SpeckLayer
 
 __all__ = [
     "CONTEXT_FACTS",

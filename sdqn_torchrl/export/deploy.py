@@ -22,8 +22,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from sdqn_torchrl.export.chip_network import prepare_chip_network
 from sdqn_torchrl.export.samna_check import SamnaUnavailableError, require_real_samna
-from sdqn_torchrl.export.speck import prepare_chip_network
 
 __all__ = ["SpeckExport", "SamnaUnavailableError", "make_speck_config"]
 

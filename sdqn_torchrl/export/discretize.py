@@ -18,7 +18,7 @@ import sinabs.layers as sl
 from torch import nn
 
 from sdqn_torchrl.export._sinabs_backend import build_chip_layers, dynapcnn_submodule
-from sdqn_torchrl.export.speck import prepare_chip_network
+from sdqn_torchrl.export.chip_network import prepare_chip_network
 
 __all__ = ["WEIGHT_BITS", "STATE_BITS", "discretize_for_speck"]
 

@@ -6,7 +6,8 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
-from torch.nn import functional as F
+
+from sdqn_torchrl.modules.low_precision import run_low_precision
 
 __all__ = [
     "PaperQNet",
@@ -15,7 +16,6 @@ __all__ = [
     "PaperValueNet",
     "paper_trunk",
     "kaiming_init_",
-    "run_low_precision",
 ]
 
 
@@ -84,180 +84,6 @@ def kaiming_init_(module: nn.Module) -> nn.Module:
             if layer.bias is not None:
                 nn.init.zeros_(layer.bias)
     return module
-
-
-def _fused_conv_relu_op():
-    """oneDNN's convolution with a fused ReLU post-op (``None`` where this torch build has none).
-
-    ``torch.ops.mkldnn._convolution_pointwise`` is what inductor emits for conv + ReLU on CPU;
-    it is a private op, so its presence is probed once and every caller falls back to
-    ``conv2d`` + ``relu`` without it.
-    """
-    if not torch.backends.mkldnn.is_available():
-        return None
-    try:
-        return torch.ops.mkldnn._convolution_pointwise
-    except (AttributeError, RuntimeError):  # pragma: no cover - builds without the op
-        return None
-
-
-_FUSED = _fused_conv_relu_op()
-
-
-def _conv_relu_nograd(x: torch.Tensor, conv: nn.Conv2d, weight, bias) -> torch.Tensor:
-    return _FUSED(
-        x, weight, bias, list(conv.padding), list(conv.stride), list(conv.dilation),
-        conv.groups, "relu", [], "",
-    )  # fmt: skip
-
-
-class _ConvReLU(torch.autograd.Function):
-    """``relu(conv2d(x, w, b))`` in one oneDNN call; backward through the saved output.
-
-    The ReLU's backward needs only its output (``grad * (y > 0)``), so nothing but ``x``, ``w``
-    and ``y`` is saved, and the forward skips the separate elementwise pass.
-    """
-
-    @staticmethod
-    def forward(ctx, x, weight, bias, conv):  # type: ignore[override]
-        y = _conv_relu_nograd(x, conv, weight, bias)
-        ctx.save_for_backward(x, weight, y)
-        ctx.conv = (list(conv.stride), list(conv.padding), list(conv.dilation), conv.groups)
-        ctx.has_bias = bias is not None
-        return y
-
-    @staticmethod
-    def backward(ctx, grad):  # type: ignore[override]
-        x, weight, y = ctx.saved_tensors
-        stride, padding, dilation, groups = ctx.conv
-        grad = torch.ops.aten.threshold_backward(grad, y, 0)
-        if ctx.needs_input_grad[1] and _small_map_weight_grad(x, stride, dilation, groups):
-            return _small_map_backward(ctx, grad, x, weight, padding)
-        mask = [ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.has_bias]
-        gx, gw, gb = torch.ops.aten.convolution_backward(
-            grad,
-            x,
-            weight,
-            [weight.shape[0]] if ctx.has_bias else None,
-            stride,
-            padding,
-            dilation,
-            False,
-            [0, 0],
-            groups,
-            mask,
-        )
-        return gx, gw, gb if ctx.has_bias else None, None
-
-
-#: feature maps up to this many pixels get their weight gradient from a forward convolution
-#: (see :func:`_small_map_backward`)
-SMALL_MAP_PIXELS = 16
-
-
-def _small_map_weight_grad(x: torch.Tensor, stride, dilation, groups) -> bool:
-    return (
-        x.shape[-1] * x.shape[-2] <= SMALL_MAP_PIXELS
-        and groups == 1
-        and all(s == 1 for s in stride)
-        and all(d == 1 for d in dilation)
-    )
-
-
-def _small_map_backward(ctx, grad, x, weight, padding):
-    """Gradients of a stride-1 convolution on a small map, weight gradient as a convolution.
-
-    ``dW[o, i, u, v] = sum_{n, h, w} x_pad[n, i, h + u, w + v] * g[n, o, h, w]`` is itself a
-    convolution: of ``x`` with channels and batch swapped (``[C_in, N, H, W]``) by ``g`` read as
-    ``C_out`` filters of size ``H x W`` over ``N`` channels. On 4x4 maps oneDNN's forward kernel
-    does this in about half the time of its backward-weights kernel (whose reduction over
-    ``N*H*W`` pixels is split badly for so few pixels; ``benchmarks/bench_training.py``); the
-    input gradient stays oneDNN's. Same sums, accumulated in fp32 and rounded once, like the
-    backward-weights kernel.
-    """
-    fmt = torch.channels_last
-    xt = x.transpose(0, 1).contiguous(memory_format=fmt)
-    gt = grad.transpose(0, 1).contiguous(memory_format=fmt)
-    gw = F.conv2d(xt, gt, None, 1, padding).transpose(0, 1)
-    gb = grad.sum((0, 2, 3), dtype=torch.float32).to(grad.dtype) if ctx.has_bias else None
-    gx = None
-    if ctx.needs_input_grad[0]:
-        stride, _, dilation, groups = ctx.conv
-        gx = torch.ops.aten.convolution_backward(
-            grad, x, weight, None, stride, padding, dilation, False, [0, 0], groups,
-            [True, False, False],
-        )[0]  # fmt: skip
-    return gx, gw, gb, None
-
-
-def _is_pointwise(layer: nn.Module) -> bool:
-    # on a 1x1 map, such a convolution is a linear layer
-    return (
-        type(layer) is nn.Conv2d
-        and layer.kernel_size == (1, 1)
-        and layer.stride == (1, 1)
-        and layer.padding == (0, 0)
-        and layer.groups == 1
-    )
-
-
-def _is_channels_last(x: torch.Tensor) -> bool:
-    # a [N, C, 1, 1] tensor is both: prefer the layout its strides were made for
-    return x.is_contiguous(memory_format=torch.channels_last) and not (
-        x.is_contiguous() and x.shape[-1] * x.shape[-2] > 1
-    )
-
-
-def run_low_precision(layers: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """``layers(x)`` with every convolution computed in ``dtype`` from explicitly cast weights.
-
-    The lean replacement of ``torch.autocast`` for this network family (convolutions, ReLU,
-    average pooling, flatten): each weight is cast once per call, the input must already be in
-    ``dtype``, and on CPU each convolution + ReLU pair is one oneDNN call with a fused ReLU
-    (with a hand-written backward when gradients are needed). Same outputs and gradients as
-    autocast, less time (``benchmarks/bench_update_variants.py``).
-    Weights and their gradients stay in their own (fp32) dtype: the cast is differentiable.
-    """
-    modules = list(layers)
-    fused = _FUSED is not None and x.device.type == "cpu"
-    # the cast also lays the weights out like the input: fp32 master weights may stay in the
-    # default layout (torch.distributed's gloo sends only contiguous tensors)
-    fmt = torch.channels_last if x.dim() == 4 and _is_channels_last(x) else torch.preserve_format
-    i = 0
-    squeezed = False  # x is [N, C] for [N, C, 1, 1]
-    while i < len(modules):
-        layer = modules[i]
-        one_pixel = squeezed or (x.dim() == 4 and x.shape[-2:] == (1, 1))
-        if fused and one_pixel and _is_pointwise(layer):
-            # the head (1x1 convolutions after the last pooling): one GEMM each, not a
-            # convolution primitive; the map is [N, C] until a layer that needs [N, C, 1, 1]
-            weight = layer.weight.to(dtype).reshape(layer.out_channels, layer.in_channels)
-            bias = layer.bias.to(dtype) if layer.bias is not None else None
-            x = F.linear(x.reshape(x.shape[0], -1), weight, bias)
-            squeezed = True
-            if i + 1 < len(modules) and type(modules[i + 1]) is nn.ReLU:
-                x = torch.relu(x)
-                i += 1
-            i += 1
-            continue
-        if squeezed:
-            x, squeezed = x[:, :, None, None], False
-        if type(layer) is nn.Conv2d and layer.padding_mode == "zeros":
-            weight = layer.weight.to(dtype=dtype, memory_format=fmt)
-            bias = layer.bias.to(dtype) if layer.bias is not None else None
-            relu = i + 1 < len(modules) and type(modules[i + 1]) is nn.ReLU
-            if relu and fused:
-                if torch.is_grad_enabled() and (weight.requires_grad or x.requires_grad):
-                    x = _ConvReLU.apply(x, weight, bias, layer)
-                else:
-                    x = _conv_relu_nograd(x, layer, weight, bias)
-                i += 2
-                continue
-            x = F.conv2d(x, weight, bias, layer.stride, layer.padding, layer.dilation, layer.groups)
-        else:
-            x = layer(x)
-        i += 1
-    return x[:, :, None, None] if squeezed else x
 
 
 class _GridNet(nn.Module):

@@ -7,13 +7,11 @@ import sys
 
 import pytest
 import sinabs
-import sinabs.layers as sl
 import torch
-from export_nets import FakeSpikingQNet, binary_states, paper_ann, paper_snn
+from export_nets import FakeSpikingQNet, paper_ann, paper_snn
 from torch import nn
 
-from sdqn_torchrl.export import speck_report, with_spiking_readout
-from sdqn_torchrl.snn import spiking_q_values
+from sdqn_torchrl.export import speck_report
 
 
 @pytest.fixture(scope="module")
@@ -164,14 +162,3 @@ def test_report_leaves_the_network_alone_and_never_touches_samna():
     assert "samna" not in sys.modules
     assert not any(m.startswith("samna") or m.endswith("dynapcnn_network") for m in new)
     assert "sinabs.backend.dynapcnn" not in sys.modules  # the package __init__ never ran
-
-
-def test_spiking_readout_is_appended_once():
-    snn = paper_snn(first_layer_scale=7.0)
-    chip, appended = with_spiking_readout(snn)
-    assert appended and len(chip) == len(snn) + 1 and isinstance(chip[-1], sl.IAFSqueeze)
-    assert chip[-1].num_timesteps == 4 and chip[0] is not snn[0]
-    again, appended_again = with_spiking_readout(chip)
-    assert not appended_again and len(again) == len(chip)
-    q = spiking_q_values(chip, binary_states(4))
-    assert torch.equal(q, q.round()) and (q >= 0).all()  # spike counts

@@ -207,7 +207,7 @@ def test_bf16_forward_and_grads_match_torch_autocast(cls, channels_last):
 
 
 def test_bf16_path_without_the_fused_op_gives_the_same_network(monkeypatch):
-    import sdqn_torchrl.modules.qnet as qnet
+    import sdqn_torchrl.modules.low_precision as low_precision
 
     torch.manual_seed(0)
     net = PaperQNet(5, 5).channels_last_().set_precision("bf16")
@@ -216,7 +216,9 @@ def test_bf16_path_without_the_fused_op_gives_the_same_network(monkeypatch):
     q.sum().backward()
     grads = [p.grad.clone() for p in net.parameters()]
     net.zero_grad()
-    monkeypatch.setattr(qnet, "_FUSED", None)  # a torch build without oneDNN's pointwise conv
+    monkeypatch.setattr(
+        low_precision, "_FUSED", None
+    )  # a torch build without oneDNN's pointwise conv
     plain = net(x)
     plain.sum().backward()
     assert torch.allclose(plain, q, atol=1e-6)
