@@ -17,6 +17,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sdqn_torchrl._io import atomic_write_json
+from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.training.env_factory import make_env
 
 __all__ = [
@@ -97,7 +98,7 @@ def collect_trajectories(
         while total < num_states:
             td = actor(td)
             agents = td.get("agents")
-            busy = agents.get("phase").squeeze(-1) != 3
+            busy = agents.get("phase").squeeze(-1) != PHASE_IDLE
             ep = episode.unsqueeze(-1).expand(busy.shape)
             chunk = TensorDict(
                 {

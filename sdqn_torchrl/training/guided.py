@@ -32,6 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
 
 from sdqn_torchrl._moves import STAY, action_deltas
+from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.envs.layout import WarehouseLayout
 from sdqn_torchrl.modules import ShortestPathPolicy
 
@@ -212,7 +213,7 @@ def agents_to_samples(batch: TensorDictBase, with_expert: bool = False) -> Tenso
     """
     agents = batch.get("agents")
     nxt = batch.get("next").get("agents")
-    keep = agents.get("phase").reshape(-1) != 3  # idle agents carry no task signal
+    keep = agents.get("phase").reshape(-1) != PHASE_IDLE  # idle agents carry no task signal
     out = {
         "observation": agents.get("observation"),
         "action": agents.get("action"),

@@ -37,6 +37,7 @@ from torchrl.objectives import A2CLoss, ClipPPOLoss, LossModule
 from torchrl.objectives.value import GAE
 
 from sdqn_torchrl._io import atomic_torch_save, atomic_write_json
+from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
 from sdqn_torchrl.streams import stream_seed
@@ -209,7 +210,7 @@ def agent_samples(batch: TensorDictBase) -> TensorDict:
     # the state's own flags of the previous step are no training input: keep the samples lean
     agents = batch.get("agents").exclude("collision", "goal_reached")
     flat = agents.reshape(-1)
-    keep = flat.get("phase").reshape(-1) != 3
+    keep = flat.get("phase").reshape(-1) != PHASE_IDLE
     flat = flat[keep]
     return TensorDict({"agents": flat}, batch_size=flat.batch_size)
 
