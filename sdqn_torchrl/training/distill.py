@@ -377,7 +377,7 @@ def distill(
     def evaluate() -> tuple[float, float]:
         student.eval()
         if quantize is not None:
-            from sdqn_torchrl.modules.snn import SpikingQNet
+            from sdqn_torchrl.snn import SpikingQNet
 
             snn = SpikingQNet.from_ann(student, readout="spikes", **quantize).to(device)
             logits = _batched(snn, eval_obs, max(batch_size, 1024), device) * snn.timesteps
