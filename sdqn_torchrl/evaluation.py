@@ -156,9 +156,10 @@ def evaluate_policy(
         :class:`JobMetrics`.
 
     Examples:
-        >>> from sdqn_torchrl.envs import RMFSEnv
+        >>> from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout
         >>> from sdqn_torchrl.modules import ShortestPathPolicy
-        >>> env = RMFSEnv("paper", num_agvs=1, batch_size=[2], seed=0)
+        >>> layout = WarehouseLayout.grid(2, 2, start_cells=1)  # 7x7, 16 pods: a short job
+        >>> env = RMFSEnv(layout, num_agvs=1, batch_size=[2], seed=0)
         >>> metrics = evaluate_policy(env, ShortestPathPolicy(env.layout))
         >>> metrics.summary()["completion_degree"]
         1.0
