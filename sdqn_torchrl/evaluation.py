@@ -15,6 +15,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from sdqn_torchrl._phases import PHASE_IDLE
+
 __all__ = ["JobMetrics", "evaluate_policy"]
 
 _MIX = 0x9E3779B97F4A7C15 - (1 << 64)  # 64-bit golden-ratio multiplier, as a signed int64
@@ -154,9 +156,10 @@ def evaluate_policy(
         :class:`JobMetrics`.
 
     Examples:
-        >>> from sdqn_torchrl.envs import RMFSEnv
+        >>> from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout
         >>> from sdqn_torchrl.modules import ShortestPathPolicy
-        >>> env = RMFSEnv("paper", num_agvs=1, batch_size=[2], seed=0)
+        >>> layout = WarehouseLayout.grid(2, 2, start_cells=1)  # 7x7, 16 pods: a short job
+        >>> env = RMFSEnv(layout, num_agvs=1, batch_size=[2], seed=0)
         >>> metrics = evaluate_policy(env, ShortestPathPolicy(env.layout))
         >>> metrics.summary()["completion_degree"]
         1.0
@@ -208,7 +211,7 @@ def evaluate_policy(
         iterator = tqdm(iterator, desc="evaluate", leave=False)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in iterator:
-            busy = flat(td.get(("agents", "phase"))) != 3  # [n, A]
+            busy = flat(td.get(("agents", "phase"))) != PHASE_IDLE  # [n, A]
             before = td.get(("agents", "position"))
             td = policy(td)
             td = env.step(td)
