@@ -22,7 +22,8 @@ from hydra import compose, initialize_config_dir
 
 from sdqn_torchrl.apps._hydra import CONFIG_PATH
 from sdqn_torchrl.modules.snn import SpikingQNet
-from sdqn_torchrl.training.stages import load_dataset_split, load_qnet
+from sdqn_torchrl.training.policy_files import load_qnet
+from sdqn_torchrl.training.stages import load_dataset_split
 
 
 def _config(run: Path, experiment: str, overrides: list[str]):

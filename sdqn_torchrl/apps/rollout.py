@@ -51,8 +51,9 @@ def build_policy(cfg: DictConfig, layout):
         return policy, f"planner: {cfg.planner}", safety
 
     from sdqn_torchrl.modules.snn import to_spiking_policy
+    from sdqn_torchrl.pipeline import load_snn
     from sdqn_torchrl.training.dqn import make_qvalue_actor
-    from sdqn_torchrl.training.stages import load_qnet, load_snn, trained_ann_path
+    from sdqn_torchrl.training.policy_files import load_qnet, trained_ann_path
 
     if not cfg.source:
         raise ValueError(

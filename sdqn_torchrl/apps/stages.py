@@ -1,4 +1,5 @@
-"""Hydra entry points of the stages after training (thin wrappers over training/stages.py).
+"""Hydra entry points of the stages after training (thin wrappers over
+``training/stages.py`` and ``pipeline/``).
 
 ``sdqn-distill``, ``sdqn-convert``, ``sdqn-eval`` and ``sdqn-export`` work on the run directory
 given by ``source=`` (a directory written by ``sdqn-train`` or ``sdqn-pipeline``); each stage
@@ -66,7 +67,7 @@ def distill_main(cfg: DictConfig) -> None:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 @user_errors("sdqn-convert")
 def convert_main(cfg: DictConfig) -> None:
-    from sdqn_torchrl.training.stages import stage_convert
+    from sdqn_torchrl.pipeline import stage_convert
 
     run_dir = _source(cfg)
     _print(stage_convert(cfg, run_dir))
@@ -78,7 +79,7 @@ def convert_main(cfg: DictConfig) -> None:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 @user_errors("sdqn-eval")
 def evaluate_main(cfg: DictConfig) -> None:
-    from sdqn_torchrl.training.stages import stage_evaluate, stage_evaluate_shields
+    from sdqn_torchrl.pipeline import stage_evaluate, stage_evaluate_shields
 
     if cfg.eval.shields:  # every policy behind every shield -> shields.json / shields.md
         data = stage_evaluate_shields(
@@ -96,7 +97,7 @@ def evaluate_main(cfg: DictConfig) -> None:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 @user_errors("sdqn-export")
 def export_main(cfg: DictConfig) -> None:
-    from sdqn_torchrl.training.stages import stage_export
+    from sdqn_torchrl.pipeline import stage_export
 
     _print(stage_export(cfg, _source(cfg)))
 
@@ -193,6 +194,7 @@ def run_pipeline(cfg: DictConfig, run_dir: Path, log=_print_now) -> str:
     Writes every stage's numbers to ``pipeline_summary.md`` and the headline (with the total
     time) to ``pipeline_headline.md``.
     """
+    from sdqn_torchrl import pipeline
     from sdqn_torchrl.apps.train import run_training
     from sdqn_torchrl.training import stages
 
@@ -203,10 +205,10 @@ def run_pipeline(cfg: DictConfig, run_dir: Path, log=_print_now) -> str:
     plan.append(("collect", lambda: stages.stage_collect(cfg, run_dir)))
     if cfg.distill.enabled:
         plan.append(("distill", lambda: stages.stage_distill(cfg, run_dir)))
-    plan.append(("convert", lambda: stages.stage_convert(cfg, run_dir)))
-    plan.append(("evaluate", lambda: stages.stage_evaluate(cfg, run_dir, which=("ann", "snn"))))
+    plan.append(("convert", lambda: pipeline.stage_convert(cfg, run_dir)))
+    plan.append(("evaluate", lambda: pipeline.stage_evaluate(cfg, run_dir, which=("ann", "snn"))))
     if cfg.export.enabled:
-        plan.append(("export", lambda: stages.stage_export(cfg, run_dir)))
+        plan.append(("export", lambda: pipeline.stage_export(cfg, run_dir)))
     for i, (name, fn) in enumerate(plan, 1):
         tag = f"[{i}/{len(plan)}] {name}"
         log(f"{tag} ...")
@@ -214,7 +216,7 @@ def run_pipeline(cfg: DictConfig, run_dir: Path, log=_print_now) -> str:
         result = fn()
         note = _stage_notes(name, result or {}, run_dir)
         log(f"{tag}: {note} ({_minutes(time.perf_counter() - t0)})")
-    table = stages.summary_table(run_dir)
+    table = pipeline.summary_table(run_dir)
     atomic_write_text(run_dir / "pipeline_summary.md", table)
     summary = headline(cfg, run_dir, time.perf_counter() - started)
     atomic_write_text(run_dir / "pipeline_headline.md", summary)

@@ -6,7 +6,6 @@ from sdqn_torchrl.training.allocator import ALLOCATORS, configure_allocator
 from sdqn_torchrl.training.checkpointing import (
     CheckpointMismatchError,
     check_architecture,
-    load_policy_weights,
     resolve_resume,
 )
 from sdqn_torchrl.training.collectors import COLLECTORS, make_collector, push_weights
@@ -22,6 +21,7 @@ from sdqn_torchrl.training.dqn import (
 )
 from sdqn_torchrl.training.env_factory import make_env, observation_channels
 from sdqn_torchrl.training.inference import InferencePolicy
+from sdqn_torchrl.training.policy_files import load_policy_weights, load_qnet, trained_policy_file
 from sdqn_torchrl.training.policy_gradient import train_policy_gradient
 from sdqn_torchrl.training.precision import resolve_precision
 
@@ -39,6 +39,7 @@ __all__ = [
     "configure_allocator",
     "distill",
     "load_policy_weights",
+    "load_qnet",
     "make_collector",
     "make_env",
     "make_qvalue_actor",
@@ -49,4 +50,5 @@ __all__ = [
     "resolve_resume",
     "train_dqn",
     "train_policy_gradient",
+    "trained_policy_file",
 ]

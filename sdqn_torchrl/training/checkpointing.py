@@ -48,9 +48,6 @@ __all__ = [
     "resolve_resume",
     "check_architecture",
     "check_resume_config",
-    "load_policy_weights",
-    "SOURCE_CHECKPOINTS",
-    "trained_policy_file",
     "start_run_checkpointer",
 ]
 
@@ -377,109 +374,6 @@ def check_resume_config(path: str | Path, config: dict, allow: list[str] | tuple
             f"same experiment and overrides, changing only algo.total_frames), start a new run, "
             f"or name the keys you mean to change: resume_allow=[{', '.join(d.split(':')[0] for d in diffs)}]"
         )
-
-
-#: ``source_checkpoint`` value -> the file of a training run directory it names. sdqn-train
-#: writes both: ``policy_best.pt`` (the weights of the best evaluation on the validation jobs,
-#: keep-best) and ``policy.pt`` (the weights when the run ended). ``auto`` (the default) reads
-#: ``policy_best.pt`` when the directory has it, else ``policy.pt`` (a directory that holds only a
-#: ``policy.pt``: an archived results folder whose ``policy.pt`` links to the selected weights, a
-#: copied teacher, a run of a trainer without keep-best).
-SOURCE_CHECKPOINTS: dict[str, str] = {"best": "policy_best.pt", "last": "policy.pt"}
-
-
-def trained_policy_file(
-    run_dir: str | Path, choice: str = "auto", key: str = "source_checkpoint"
-) -> Path:
-    """The trained ANN of ``run_dir`` that ``choice`` (``auto`` | ``best`` | ``last``) names.
-
-    ``best`` and ``last`` are strict: the named file must exist, else a
-    :class:`FileNotFoundError` names it and ``key``. ``auto`` takes ``policy_best.pt`` when present,
-    else ``policy.pt``. ``key`` is the config key the choice came from (for the messages).
-
-    Examples:
-        >>> import tempfile
-        >>> d = Path(tempfile.mkdtemp())
-        >>> _ = (d / "policy.pt").write_bytes(b""), (d / "policy_best.pt").write_bytes(b"")
-        >>> trained_policy_file(d).name, trained_policy_file(d, "last").name
-        ('policy_best.pt', 'policy.pt')
-    """
-    run_dir = Path(run_dir)
-    choice = str(choice)
-    if choice not in ("auto", *SOURCE_CHECKPOINTS):
-        raise ValueError(
-            f"{key} must be 'auto', 'best' or 'last', got {choice!r} (best: policy_best.pt, the "
-            "weights selected on the validation jobs; last: policy.pt, the weights at the end of "
-            "training; auto: policy_best.pt when the run has it, else policy.pt)"
-        )
-    if choice == "auto":
-        best = run_dir / SOURCE_CHECKPOINTS["best"]
-        path = best if best.is_file() else run_dir / SOURCE_CHECKPOINTS["last"]
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"{str(path)!r} does not exist: run the stage that writes it first (sdqn-train "
-                f"writes policy.pt and the validation-selected policy_best.pt; {key}=auto reads "
-                f"policy_best.pt when present, else policy.pt), or point source= at a run directory"
-            )
-        return path
-    path = run_dir / SOURCE_CHECKPOINTS[choice]
-    if not path.is_file():
-        other = "last" if choice == "best" else "best"
-        raise FileNotFoundError(
-            f"{key}={choice} reads {str(path)!r}, which does not exist. sdqn-train writes "
-            f"policy_best.pt (the validation-selected weights, {key}=best) and policy.pt (the "
-            f"last weights, {key}=last); use {key}={other} or {key}=auto (policy_best.pt when "
-            "present, else policy.pt), or point source= at a run directory that has the file"
-        )
-    return path
-
-
-def load_policy_weights(
-    path: str | Path, net, choice: str = "auto", key: str = "algo.init_from"
-) -> Path:
-    """Load a policy file (written by :func:`~sdqn_torchrl.training.train_dqn`) into ``net``.
-
-    ``path`` is a file, or a run directory (its file of :func:`trained_policy_file` with
-    ``choice``). A missing file, a file that is no policy, or one of another architecture fails
-    with a message that names ``key`` (the config key ``path`` came from). Returns the file read.
-    """
-    import torch
-
-    path = Path(path)
-    if path.is_dir():
-        path = trained_policy_file(path, choice)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"{key}={str(path)!r} does not exist: give a policy file written by sdqn-train "
-            "(policy_best.pt: selected on the validation jobs; policy.pt: the last weights) or "
-            "its run directory"
-        )
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise CheckpointMismatchError(
-            f"{key}: cannot read policy weights {str(path)!r}: {err}"
-        ) from err
-    if not isinstance(payload, dict) or "state_dict" not in payload:
-        raise CheckpointMismatchError(
-            f"{key}: {str(path)!r} is not a policy file written by sdqn-train (no 'state_dict'; "
-            "a training checkpoint directory is resumed with resume=, not loaded as weights)"
-        )
-    expected = net.architecture() if hasattr(net, "architecture") else None
-    saved = payload.get("architecture")
-    if expected is not None and saved is not None and saved != expected:
-        diffs = [
-            f"{k}: file {saved.get(k)!r} vs network {v!r}"
-            for k, v in expected.items()
-            if saved.get(k) != v
-        ]
-        raise CheckpointMismatchError(
-            f"{key}: {str(path)!r} holds a different network: {'; '.join(diffs)}. Use the "
-            "configuration it was trained with (its run's config.json: e.g. the encoder.* planes "
-            "set in_channels, env.num_actions the actions)"
-        )
-    net.load_state_dict(payload["state_dict"])
-    return path
 
 
 def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):

@@ -282,7 +282,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     num_actions = cfg.env.num_actions
     net = build_qnet(cfg, observation_channels(cfg), num_actions, layout.shape).to(device)
     if getattr(algo, "init_from", None):  # warm start, e.g. from another fleet size's network
-        from sdqn_torchrl.training.checkpointing import load_policy_weights
+        from sdqn_torchrl.training.policy_files import load_policy_weights
 
         load_policy_weights(algo.init_from, net)
     # bf16 forward passes of this net (collection, updates, evaluation); its outputs, the

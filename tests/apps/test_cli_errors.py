@@ -279,6 +279,7 @@ def helper(work: Path, jobs: int = 2) -> dict:
     import sdqn_torchrl.apps.rollout  # noqa: F401  (import once, before forking)
     import sdqn_torchrl.apps.stages  # noqa: F401
     import sdqn_torchrl.apps.train  # noqa: F401
+    import sdqn_torchrl.pipeline  # noqa: F401
     import sdqn_torchrl.training.stages  # noqa: F401
 
     os.chdir(work)

@@ -8,10 +8,12 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from sdqn_torchrl import pipeline
 from sdqn_torchrl.apps._hydra import CONFIG_PATH
 from sdqn_torchrl.apps.stages import run_pipeline
 from sdqn_torchrl.training import stages
 from sdqn_torchrl.training.distill import holdout_split
+from sdqn_torchrl.training.policy_files import load_qnet
 
 TINY = [
     "experiment=quickstart",
@@ -110,8 +112,8 @@ def test_conversion_table_has_the_paper_layout(pipeline_run):
 
     _, heldout = stages.load_dataset_split(cfg, run_dir)
     stats = conversion_stats(
-        stages.load_qnet(cfg, run_dir / "policy.pt"),
-        stages.load_snn(cfg, run_dir),
+        load_qnet(cfg, run_dir / "policy.pt"),
+        pipeline.load_snn(cfg, run_dir),
         heldout["observation"][:40].float(),
     )
     assert snn["conversion_rate"] == stats["cr"]
@@ -151,7 +153,7 @@ def test_wrong_policy_file_for_the_config(pipeline_run, tmp_path):
     from sdqn_torchrl.training import CheckpointMismatchError
 
     with pytest.raises(CheckpointMismatchError, match="num_actions"):
-        stages.load_qnet(other, run_dir / "policy.pt")
+        load_qnet(other, run_dir / "policy.pt")
 
 
 def test_distillation_can_continue_from_the_student(pipeline_run):
@@ -194,7 +196,9 @@ def test_snn_aware_finetuning_stage_alone(pipeline_run):
     stage = saved["lineage"]["stages"][-1]
     assert stage["stage"] == "snn_finetune" and stage["accepted"] == (best == 1)
     assert ("accepted" if best == 1 else "rejected by keep-best") in saved["lineage"]["summary"]
-    assert "| SNN-aware fine-tuning | teacher/SNN final agreement" in stages.summary_table(run_dir)
+    assert "| SNN-aware fine-tuning | teacher/SNN final agreement" in pipeline.summary_table(
+        run_dir
+    )
     with pytest.raises(ValueError, match="distill.epochs=0 skips distillation"):
         stages.stage_distill(_cfg([*TINY, "distill.epochs=0"]), run_dir)
 
@@ -266,7 +270,7 @@ def test_a_dataset_collected_differently_is_not_reused(pipeline_run):
         ("collect.epsilon=0.1", "epsilon: dataset 0.05 vs config 0.1"),
     ):
         with pytest.raises(ValueError, match="collected with other settings") as err:
-            stages.stage_convert(_cfg([*TINY, override]), run_dir)
+            pipeline.stage_convert(_cfg([*TINY, override]), run_dir)
         assert named in str(err.value) and "delete the folder" in str(err.value)
 
 
@@ -292,7 +296,7 @@ def test_a_stage_refuses_another_split_than_the_recorded_one(pipeline_run):
         ("collect.dedup=true", "collect.dedup=False"),
     ):
         with pytest.raises(ValueError, match="split with other settings") as err:
-            stages.stage_convert(_cfg([*TINY, override]), run_dir)
+            pipeline.stage_convert(_cfg([*TINY, override]), run_dir)
         assert named in str(err.value)
 
 
@@ -312,7 +316,7 @@ def test_a_dataset_without_a_recorded_split_is_refused(pipeline_run, tmp_path):
 def test_the_removed_eval_seed_fails_naming_the_two_streams(pipeline_run):
     _, run_dir, *_ = pipeline_run
     with pytest.raises(ValueError, match="eval.validation_seed.*eval.test_seed"):
-        stages.stage_evaluate(_cfg([*TINY, "eval.seed=3"]), run_dir, which=("ann",))
+        pipeline.stage_evaluate(_cfg([*TINY, "eval.seed=3"]), run_dir, which=("ann",))
 
 
 def test_output_suffixes_name_the_files(pipeline_run):
@@ -320,10 +324,10 @@ def test_output_suffixes_name_the_files(pipeline_run):
     over = [*TINY, "convert.output_suffix=_k7", "convert.sweep_scales=[7.0]"]
     over += ["convert.sweep_timesteps=[]", "convert.sweep_spike_modes=[multi]"]
     before = (run_dir / "snn.json").read_text()
-    stages.stage_convert(_cfg(over), run_dir)
+    pipeline.stage_convert(_cfg(over), run_dir)
     assert (run_dir / "snn_k7.json").exists() and (run_dir / "conversion_k7.md").exists()
     assert (run_dir / "snn.json").read_text() == before  # the deployed SNN is untouched
-    stages.stage_evaluate(_cfg([*TINY, "eval.output_suffix=_ann"]), run_dir, which=("ann",))
+    pipeline.stage_evaluate(_cfg([*TINY, "eval.output_suffix=_ann"]), run_dir, which=("ann",))
     assert "ann" in json.loads((run_dir / "evaluation_ann.json").read_text())
 
 
@@ -341,7 +345,7 @@ def test_every_stage_reads_the_validation_selected_weights(pipeline_run, tmp_pat
     assert (ann["checkpoint"], ann["checkpoint_sha256"]) == ("policy_best.pt", sha)
     # source_checkpoint=last: the last weights, recorded as such; shields get a suffix too
     over = [*TINY, "source_checkpoint=last", "eval.output_suffix=_last"]
-    data = stages.stage_evaluate_shields(_cfg(over), run_dir, which=("ann",), shields=("stay",))
+    data = pipeline.stage_evaluate_shields(_cfg(over), run_dir, which=("ann",), shields=("stay",))
     assert data["results"]["ann"]["stay"]["checkpoint"] == "policy.pt"
     assert (run_dir / "shields_last.json").exists() and (run_dir / "shields_last.md").exists()
     # a run without policy_best.pt and source_checkpoint=best: the error names file and key

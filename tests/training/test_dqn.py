@@ -500,7 +500,7 @@ def test_finetuning_a_network_that_finishes_the_validation_jobs_keeps_it_unless_
     tmp_path, tiny, monkeypatch, scores, kept_initial
 ):
     from sdqn_torchrl.training import dqn
-    from sdqn_torchrl.training.stages import load_qnet, trained_ann_path
+    from sdqn_torchrl.training.policy_files import load_qnet, trained_ann_path
 
     start = tmp_path / "start"
     train_dqn(tiny(total_frames=0), start)  # the network to fine-tune

@@ -179,8 +179,8 @@ def test_stay_teacher_labels_stay_only_when_nobody_enters():
 
 @pytest.mark.slow
 def test_shield_evaluation_reports_override_rates(tmp_path, tiny):
+    from sdqn_torchrl.pipeline import stage_evaluate_shields
     from sdqn_torchrl.training import train_dqn
-    from sdqn_torchrl.training.stages import stage_evaluate_shields
 
     cfg = tiny(guided=True, demo_frames=64, bc_updates=2, bc_updates_per_round=2, total_frames=0)
     cfg.env.num_agvs = 2

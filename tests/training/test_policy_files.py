@@ -1,4 +1,4 @@
-"""Stage helpers: loading a saved network for the config it runs under."""
+"""Trained policy files: which one a stage reads, and loading it for the config it runs under."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from sdqn_torchrl._io import atomic_torch_save
 from sdqn_torchrl.config import TrainConfig
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.training import CheckpointMismatchError
-from sdqn_torchrl.training.stages import load_qnet, trained_ann_path
+from sdqn_torchrl.training.policy_files import load_qnet, trained_ann_path
 
 
 def _saved_16x16(tmp_path):
