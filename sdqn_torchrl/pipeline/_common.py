@@ -8,8 +8,8 @@ from typing import Any
 
 from torch import nn
 
+from sdqn_torchrl._io import file_sha256
 from sdqn_torchrl.training.policy_files import load_qnet
-from sdqn_torchrl.training.stages import file_sha256
 
 __all__: list[str] = []
 

@@ -84,8 +84,55 @@ def trained_policy_file(
     return path
 
 
+def _read_policy_file(path: Path, key: str | None) -> dict:
+    """The payload of a policy file: ``{"state_dict", "architecture"?, ...}``; a clear error for
+    a missing, unreadable or foreign file (naming ``key``, the config key it came from)."""
+    where = f"{key}={str(path)!r}" if key else repr(str(path))
+    if not path.is_file():
+        hint = (
+            "give a policy file written by sdqn-train (policy_best.pt: selected on the validation "
+            "jobs; policy.pt: the last weights) or its run directory"
+            if key
+            else "run the stage that writes it first (train writes policy.pt, distill writes "
+            "student.pt), or point source= at a run directory"
+        )
+        raise FileNotFoundError(f"{where} does not exist: {hint}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise CheckpointMismatchError(f"{where}: cannot read policy weights: {err}") from err
+    if not isinstance(payload, dict) or "state_dict" not in payload:
+        raise CheckpointMismatchError(
+            f"{where} is not a policy file written by sdqn-torchrl (no 'state_dict'; a training "
+            "checkpoint directory is resumed with resume=, not loaded as weights)"
+        )
+    return payload
+
+
+def _load_checked(
+    net: nn.Module, path: Path, payload: dict, key: str | None, ignore: tuple[str, ...] = ()
+) -> None:
+    """Load ``payload`` into ``net`` if the file's architecture is ``net``'s (but ``ignore``)."""
+    expected = net.architecture() if hasattr(net, "architecture") else None
+    saved = payload.get("architecture")
+    if expected is not None and saved is not None:
+        diffs = [
+            f"{k}: file {saved.get(k)!r} vs network {v!r}"
+            for k, v in expected.items()
+            if k not in ignore and saved.get(k) != v
+        ]
+        if diffs:
+            where = f"{key}: {str(path)!r}" if key else repr(str(path))
+            raise CheckpointMismatchError(
+                f"{where} holds a different network: {'; '.join(diffs)}. Use the configuration "
+                "it was trained with (its run's config.json: e.g. the encoder.* planes set "
+                "in_channels, env.num_actions the actions)"
+            )
+    net.load_state_dict(payload["state_dict"])
+
+
 def load_policy_weights(
-    path: str | Path, net, choice: str = "auto", key: str = "algo.init_from"
+    path: str | Path, net: nn.Module, choice: str = "auto", key: str = "algo.init_from"
 ) -> Path:
     """Load a policy file (written by :func:`~sdqn_torchrl.training.train_dqn`) into ``net``.
 
@@ -93,74 +140,32 @@ def load_policy_weights(
     ``choice``). A missing file, a file that is no policy, or one of another architecture fails
     with a message that names ``key`` (the config key ``path`` came from). Returns the file read.
     """
-    import torch
-
     path = Path(path)
     if path.is_dir():
         path = trained_policy_file(path, choice)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"{key}={str(path)!r} does not exist: give a policy file written by sdqn-train "
-            "(policy_best.pt: selected on the validation jobs; policy.pt: the last weights) or "
-            "its run directory"
-        )
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise CheckpointMismatchError(
-            f"{key}: cannot read policy weights {str(path)!r}: {err}"
-        ) from err
-    if not isinstance(payload, dict) or "state_dict" not in payload:
-        raise CheckpointMismatchError(
-            f"{key}: {str(path)!r} is not a policy file written by sdqn-train (no 'state_dict'; "
-            "a training checkpoint directory is resumed with resume=, not loaded as weights)"
-        )
-    expected = net.architecture() if hasattr(net, "architecture") else None
-    saved = payload.get("architecture")
-    if expected is not None and saved is not None and saved != expected:
-        diffs = [
-            f"{k}: file {saved.get(k)!r} vs network {v!r}"
-            for k, v in expected.items()
-            if saved.get(k) != v
-        ]
-        raise CheckpointMismatchError(
-            f"{key}: {str(path)!r} holds a different network: {'; '.join(diffs)}. Use the "
-            "configuration it was trained with (its run's config.json: e.g. the encoder.* planes "
-            "set in_channels, env.num_actions the actions)"
-        )
-    net.load_state_dict(payload["state_dict"])
+    _load_checked(net, path, _read_policy_file(path, key), key)
     return path
 
 
 def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
-    """Rebuild a Q-network from a ``policy.pt``/``student.pt`` (checks its architecture)."""
+    """Rebuild the Q-network of a ``policy.pt`` / ``student.pt`` for the configuration ``cfg``.
+
+    The network has ``cfg``'s observation planes and actions, the file's class and bias (a
+    bias-free student loads under the teacher's ``model.bias=true``) and the layout's grid (a
+    grid other than the file's needs ``model.grid_transfer=true``). A file of another
+    architecture fails naming what differs. Returns it on ``cfg.device`` in eval mode.
+    """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"{str(path)!r} does not exist: run the stage that writes it first (train writes "
-            f"policy.pt, distill writes student.pt), or point source= at a run directory"
-        )
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or "state_dict" not in payload:
-        raise CheckpointMismatchError(f"{str(path)!r} is not a policy file written by sdqn-torchrl")
-    arch = payload.get("architecture", {})
+    payload = _read_policy_file(path, None)
+    arch = payload.get("architecture") or {}
     grid = _grid_for(cfg, path, tuple(arch.get("grid_shape", (16, 16))))
+    channels, actions = observation_channels(cfg), cfg.env.num_actions
     if arch.get("class") == "PaperQNet":
-        net = PaperQNet(arch["in_channels"], arch["num_actions"], grid, bias=arch["bias"])
+        net = PaperQNet(channels, actions, grid, bias=arch["bias"])
     else:
-        net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, grid)
-    expected = {"in_channels": observation_channels(cfg), "num_actions": cfg.env.num_actions}
-    diffs = [
-        f"{k}: file {arch.get(k)!r} vs config {v!r}"
-        for k, v in expected.items()
-        if arch.get(k) != v
-    ]
-    if diffs:
-        raise CheckpointMismatchError(
-            f"{str(path)!r} does not match this configuration ({'; '.join(diffs)}); use the "
-            f"experiment it was trained with"
-        )
-    net.load_state_dict(payload["state_dict"])
+        net = build_qnet(cfg, channels, actions, grid)
+    # the grid was checked by _grid_for (the weights do not depend on it)
+    _load_checked(net, path, payload, None, ignore=("grid_shape",))
     return net.to(cfg.device).eval()
 
 

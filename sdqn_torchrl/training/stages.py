@@ -12,7 +12,6 @@ to them (the stages after these, convert / evaluate / export, are in
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from sdqn_torchrl._io import atomic_torch_save, atomic_write_json
+from sdqn_torchrl._io import atomic_torch_save, atomic_write_json, file_sha256
 from sdqn_torchrl.training.collect import (
     collect_trajectories,
     dataset_settings,
@@ -32,7 +31,6 @@ from sdqn_torchrl.training.policy_files import load_qnet, trained_ann_path
 
 __all__ = [
     "load_dataset_split",
-    "file_sha256",
     "read_lineage",
     "describe_lineage",
     "stage_collect",
@@ -67,15 +65,6 @@ def stage_collect(cfg: Any, run_dir: Path) -> dict:
         epsilon=cfg.collect.epsilon,
     )
     return {"states": len(data), "ones_fraction": float(data["observation"].float().mean())}
-
-
-def file_sha256(path: str | Path) -> str:
-    """Hex SHA-256 of a file (the lineage's parent identity)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def read_lineage(path: str | Path) -> dict | None:

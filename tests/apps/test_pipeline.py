@@ -9,6 +9,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from sdqn_torchrl import pipeline
+from sdqn_torchrl._io import file_sha256
 from sdqn_torchrl.apps._hydra import CONFIG_PATH
 from sdqn_torchrl.apps.stages import run_pipeline
 from sdqn_torchrl.training import stages
@@ -159,7 +160,7 @@ def test_wrong_policy_file_for_the_config(pipeline_run, tmp_path):
 def test_distillation_can_continue_from_the_student(pipeline_run):
     _, run_dir, *_ = pipeline_run
     cfg = _cfg([*TINY, "distill.init_from=student"])
-    parent_hash = stages.file_sha256(run_dir / "student.pt")
+    parent_hash = file_sha256(run_dir / "student.pt")
     parent_lineage = stages.read_lineage(run_dir / "student.pt")
     report = stages.stage_distill(cfg, run_dir)
     assert report["final_agreement"] == max(
@@ -337,7 +338,7 @@ def test_every_stage_reads_the_validation_selected_weights(pipeline_run, tmp_pat
     _, run_dir, *_ = pipeline_run
     best = run_dir / "policy_best.pt"
     assert best.is_file() and (run_dir / "policy.pt").is_file()  # sdqn-train wrote both
-    sha = stages.file_sha256(best)
+    sha = file_sha256(best)
     distilled = json.loads((run_dir / "distill.json").read_text())
     assert json.dumps(distilled).count(str(best)) >= 1  # the teacher of the student
     assert json.loads((run_dir / "snn.json").read_text())["teacher"] == "policy_best.pt"

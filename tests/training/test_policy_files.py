@@ -109,3 +109,35 @@ def test_init_from_errors_name_the_key(tmp_path):
     # a run directory: its validation-selected weights, as the stages read them
     best = _save(tmp_path / "policy_best.pt", 1)
     assert load_policy_weights(tmp_path, net).name == "policy_best.pt" and _same(net, best)
+
+
+def test_load_qnet_checks_the_file_against_the_configured_network(tmp_path):
+    from sdqn_torchrl.modules import DuelingQNet
+
+    cfg = _stage_cfg()
+    with pytest.raises(FileNotFoundError, match=r"policy\.pt' does not exist: run the stage"):
+        load_qnet(cfg, tmp_path / "policy.pt")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointMismatchError, match="not a policy file"):
+        load_qnet(cfg, tmp_path / "other.pt")
+    # one check for both loaders: what differs between the file and the configured network
+    dueling = DuelingQNet(5, 5, (16, 16))
+    path = tmp_path / "dueling.pt"
+    atomic_torch_save(
+        {"state_dict": dueling.state_dict(), "architecture": dueling.architecture()}, path
+    )
+    with pytest.raises(
+        CheckpointMismatchError, match="class: file 'DuelingQNet' vs network 'PaperQNet'"
+    ):
+        load_qnet(cfg, path)
+    cfg.env.num_actions = 4
+    with pytest.raises(CheckpointMismatchError, match="num_actions: file 5 vs network 4"):
+        load_qnet(cfg, _saved_16x16(tmp_path)[1])
+    # a bias-free student loads under the teacher's model.bias=true: its own class and bias
+    cfg.env.num_actions = 5
+    student = PaperQNet(5, 5, (16, 16), bias=False)
+    atomic_torch_save(
+        {"state_dict": student.state_dict(), "architecture": student.architecture()},
+        tmp_path / "student.pt",
+    )
+    assert cfg.model.bias and not load_qnet(cfg, tmp_path / "student.pt").bias
