@@ -20,7 +20,15 @@ from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
 
 
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
-    """Dispatch on ``cfg.algo.name``; library functions do the work."""
+    """Dispatch on ``cfg.algo.name``; library functions do the work.
+
+    The algorithm's schema (``conf/algo/*.yaml`` -> :mod:`sdqn_torchrl.config.algo`) has already
+    refused keys of other algorithms; :func:`~sdqn_torchrl.config.check_algo` refuses
+    ``algo.guided=true`` outside ``algo=ddqn_guided``.
+    """
+    from sdqn_torchrl.config import check_algo
+
+    check_algo(cfg.algo)
     if cfg.algo.name in ("ddqn", "dueling_dqn"):
         from sdqn_torchrl.training import train_dqn
 

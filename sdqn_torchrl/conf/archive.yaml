@@ -1,5 +1,5 @@
 # sdqn-archive: copy named artefacts of a run into a results folder, with provenance.
-# Schema: sdqn_torchrl/config.py (ArchiveConfig). Paths are relative to the current directory.
+# Schema: sdqn_torchrl/config/ (ArchiveConfig). Paths are relative to the current directory.
 #   sdqn-archive source=runs/guided_8agv_rich out=results/fleet_8agv/train_9planes \
 #       files=[eval.csv,learning_curve.png,config.json]
 defaults:

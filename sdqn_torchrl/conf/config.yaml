@@ -1,5 +1,6 @@
-# sdqn-train / sdqn-pipeline configuration. Schema: sdqn_torchrl/config.py (TrainConfig);
-# a key that is not in the schema, or a value of the wrong type, fails before anything runs.
+# sdqn-train / sdqn-pipeline configuration. Schema: sdqn_torchrl/config/ (TrainConfig,
+# one algo schema per conf/algo/*.yaml); a key that is not in the schema (or of another algorithm),
+# or a value of the wrong type, fails before anything runs.
 # Job streams (sdqn_torchrl/streams.py): training jobs from `seed`, the SNN stage's collection
 # from `collect.seed`, selection on `eval.validation_seed` (eval.jobs), reported numbers on
 # `eval.test_seed` (eval.test_jobs); `eval.seed` was removed.

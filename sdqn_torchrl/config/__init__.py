@@ -2,7 +2,9 @@
 (``sdqn_torchrl/conf`` in the package; the repository's top-level ``conf/`` links to it).
 
 Registered in Hydra's ``ConfigStore`` as ``base_config`` (the schema ``conf/config.yaml`` starts
-from), so a wrong key or a wrong type fails with Hydra's message before anything runs. The
+from) and ``schema/algo/<option>`` (one per ``conf/algo/*.yaml``, :mod:`sdqn_torchrl.config.algo`),
+so a wrong key, a key of another algorithm or a wrong type fails with Hydra's message before
+anything runs. The
 library functions take these dataclasses (or any object with the same attributes), so they can
 be called without Hydra.
 """
@@ -12,7 +14,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from sdqn_torchrl.config.algo import AlgoConfig
+from sdqn_torchrl.config.algo import (
+    ALGO_SCHEMAS,
+    A2CConfig,
+    AlgoConfig,
+    DDQNConfig,
+    DuelingDQNConfig,
+    GuidedDDQNConfig,
+    PolicyGradientConfig,
+    PPOConfig,
+    check_algo,
+)
 from sdqn_torchrl.config.env import (
     CollisionConfig,
     EncoderConfig,
@@ -38,6 +50,14 @@ __all__ = [
     "EncoderConfig",
     "ModelConfig",
     "AlgoConfig",
+    "ALGO_SCHEMAS",
+    "DDQNConfig",
+    "GuidedDDQNConfig",
+    "DuelingDQNConfig",
+    "PolicyGradientConfig",
+    "PPOConfig",
+    "A2CConfig",
+    "check_algo",
     "EvalConfig",
     "LoggerConfig",
     "CollectorConfig",
@@ -63,7 +83,7 @@ class TrainConfig:
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
-    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    algo: AlgoConfig = field(default_factory=DDQNConfig)  # one schema per conf/algo/*.yaml
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -147,6 +167,10 @@ def register_configs() -> None:
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
-    cs.store(name="base_config", node=TrainConfig)
+    # algo starts as the common base, so each conf/algo/*.yaml can bring its own schema (a
+    # subclass: merged in place of the base, then only its keys are accepted)
+    cs.store(name="base_config", node=TrainConfig(algo=AlgoConfig()))
+    for option, schema in ALGO_SCHEMAS.items():
+        cs.store(group="schema/algo", name=option, node=schema)
     cs.store(name="base_report", node=ReportConfig)
     cs.store(name="base_archive", node=ArchiveConfig)

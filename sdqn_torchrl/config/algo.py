@@ -1,44 +1,147 @@
-"""Schema of the learning algorithm (``conf/algo/*.yaml``)."""
+"""Schemas of the learning algorithms: one dataclass per ``conf/algo/*.yaml`` (BenchMARL style).
+
+Each ``conf/algo/<name>.yaml`` starts from its schema (``defaults: [/schema/algo/<name>@_here_]``,
+registered by :func:`~sdqn_torchrl.config.register_configs`), so a key of another algorithm
+fails before anything runs: ``sdqn-train algo=ppo algo.margin=0.5`` stops with Hydra's
+``Key 'margin' not in 'PPOConfig'`` (``full_key: algo.margin``). String choices are
+:class:`~enum.StrEnum` types (OmegaConf 2.3 has no ``typing.Literal``): a value outside them
+fails naming the allowed ones, and the members compare equal to their strings
+(``cfg.algo.target_update == "hard"``). The Python side refuses a key of another algorithm
+too:
+
+>>> algo = PPOConfig()
+>>> algo.clip_epsilon = 0.1
+>>> algo.margin = 0.5
+Traceback (most recent call last):
+...
+AttributeError: algo.margin is not a key of PPOConfig (algo=ppo); it is a key of algo=ddqn_guided
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from enum import StrEnum
+from typing import Any
 
-__all__ = ["AlgoConfig"]
+__all__ = [
+    "ALGO_SCHEMAS",
+    "AlgoConfig",
+    "DDQNConfig",
+    "GuidedDDQNConfig",
+    "DuelingDQNConfig",
+    "PolicyGradientConfig",
+    "PPOConfig",
+    "A2CConfig",
+    "DQNName",
+    "LossFunction",
+    "TargetUpdate",
+    "DaggerShield",
+    "check_algo",
+]
+
+
+class DQNName(StrEnum):
+    """``name`` of the DQN family: the network is ``DuelingQNet`` for ``dueling_dqn``."""
+
+    ddqn = "ddqn"
+    dueling_dqn = "dueling_dqn"
+
+
+class PPOName(StrEnum):
+    ppo = "ppo"
+
+
+class A2CName(StrEnum):
+    a2c = "a2c"
+
+
+class LossFunction(StrEnum):
+    """torchrl ``DQNLoss(loss_function=...)``."""
+
+    smooth_l1 = "smooth_l1"
+    l2 = "l2"
+    l1 = "l1"
+
+
+class TargetUpdate(StrEnum):
+    """``hard``: copy every ``hard_update_interval`` updates; ``soft``: Polyak with ``tau``."""
+
+    hard = "hard"
+    soft = "soft"
+
+
+class DaggerShield(StrEnum):
+    """The shield the DAgger rollouts execute through (``none``: the learner's own actions)."""
+
+    none = "none"
+    stay = "stay"
+    best_safe = "best_safe"
+    pibt = "pibt"
 
 
 @dataclass
 class AlgoConfig:
-    """The learning algorithm; fields of other algorithms are ignored.
+    """What every algorithm has: budget, batch size of collection, optimiser and discount.
 
-    ``name``: ``ddqn`` (Double DQN + prioritized replay + target network), ``dueling_dqn``
-    (the same with :class:`~sdqn_torchrl.modules.DuelingQNet`), ``ppo``, ``a2c``.
-    ``guided``: behaviour-cloning pretraining from the shortest-path planner and expert
-    transitions kept in replay with a DQfD margin loss (``algo=ddqn_guided``).
+    A subclass per algorithm adds its own keys. Setting a key no field names raises an
+    :class:`AttributeError` naming the algorithm that has it.
     """
 
-    name: str = "ddqn"
     total_frames: int = 200_000  # env steps x parallel warehouses
     frames_per_batch: int = 128
+    lr: float = 5e-4
+    gamma: float = 0.95
+    max_grad_norm: float = 10.0
+
+    def __setattr__(self, key: str, value: Any) -> None:
+        if key not in {f.name for f in fields(self)}:
+            owners = [n for n, s in ALGO_SCHEMAS.items() if key in {f.name for f in fields(s)}]
+            where = (
+                f"it is a key of algo={' / algo='.join(owners)}"
+                if owners
+                else "no algorithm has it"
+            )
+            raise AttributeError(
+                f"algo.{key} is not a key of {type(self).__name__} "
+                f"(algo={_option(type(self))}); {where}"
+            )
+        super().__setattr__(key, value)
+
+
+@dataclass
+class DDQNConfig(AlgoConfig):
+    """``algo=ddqn``: Double DQN + prioritized replay + target network (the paper's "DQN")."""
+
+    name: DQNName = DQNName.ddqn
     init_random_frames: int = 2_000
     buffer_size: int = 100_000
     batch_size: int = 64
     updates_per_batch: int = 2
-    lr: float = 5e-4
-    gamma: float = 0.95
-    loss_function: str = "smooth_l1"
+    loss_function: LossFunction = LossFunction.smooth_l1
     prioritized: bool = True
     alpha: float = 0.6
     beta: float = 0.4
-    target_update: str = "hard"  # or "soft"
+    target_update: TargetUpdate = TargetUpdate.hard
     hard_update_interval: int = 300
     tau: float = 0.005
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_frames: int = 60_000
-    max_grad_norm: float = 10.0
-    # expert guidance (ddqn_guided)
+    # expert guidance: true only with algo=ddqn_guided (its keys; check_algo refuses it here)
     guided: bool = False
+    # weights to start from: a policy file, or a run directory (its policy_best.pt when present,
+    # else policy.pt), e.g. another fleet size's network. With total_frames > 0 (and, guided,
+    # bc_updates=0) this is DDQN fine-tuning of that network: it is scored on the validation
+    # jobs first (the frame-0 row of eval.csv), so keep-best replaces it only by a better one
+    init_from: str | None = None
+
+
+@dataclass
+class GuidedDDQNConfig(DDQNConfig):
+    """``algo=ddqn_guided``: behaviour cloning on planner-labelled states (demonstrations, then
+    DAgger on the learner's own states), then DDQN with a DQfD large-margin loss."""
+
+    guided: bool = True
     demo_frames: int = 0  # expert env-steps x warehouses recorded for pretraining / replay
     bc_updates: int = 0
     bc_updates_per_round: int = 200  # updates between two DAgger collection rounds
@@ -46,26 +149,89 @@ class AlgoConfig:
     bc_batch_size: int = 128
     margin_weight: float = 0.0  # DQfD large-margin loss on expert samples (0: off)
     margin: float = 0.8
-    demo_batch_fraction: float = 0.25  # share of each batch drawn from the expert buffer
-    # who labels the visited states (training/guided.py TEACHERS): "shortest_path" | "pibt"
+    # who labels the visited states: a name of training/guided.py's TEACHERS registry
+    # ("shortest_path", "pibt", or one registered there)
     teacher: str = "shortest_path"
-    # the shield the DAgger rollouts execute through: "none" | "stay" | "best_safe" | "pibt"
-    dagger_shield: str = "none"
+    dagger_shield: DaggerShield = DaggerShield.none
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts
     bc_stop_on_finish: bool = True  # hand over to DDQN once every evaluation job finishes
-    # weights to start from: a policy file, or a run directory (its policy_best.pt when present,
-    # else policy.pt), e.g. another fleet size's network. With bc_updates=0 and total_frames > 0
-    # this is DDQN fine-tuning of that network: it is scored on the validation jobs first (the
-    # frame-0 row of eval.csv), so keep-best (policy_best.pt) replaces it only by a better one
-    init_from: str | None = None
     # DAgger on warehouses of several fleet sizes at once (one shared network), e.g. [1, 2, 4, 8];
     # each size gets an equal share of the agent-states (training/guided.py fleet_mix_envs).
     # Validation (eval.csv, keep-best) stays on env.num_agvs. []: env.num_agvs only
     fleet_mix: list[int] = field(default_factory=list)
-    # policy-gradient baselines (ppo, a2c)
-    clip_epsilon: float = 0.2
+
+
+@dataclass
+class DuelingDQNConfig(DDQNConfig):
+    """``algo=dueling_dqn``: the ddqn stack with :class:`~sdqn_torchrl.modules.DuelingQNet`."""
+
+    name: DQNName = DQNName.dueling_dqn
+
+
+@dataclass
+class PolicyGradientConfig(AlgoConfig):
+    """The keys PPO and A2C share (torchrl GAE, actor and critic on the paper's trunk)."""
+
+    frames_per_batch: int = 2_048
+    lr: float = 3e-4
+    gae_lambda: float = 0.95
     entropy_coef: float = 0.01
     critic_coef: float = 0.5
-    gae_lambda: float = 0.95
+
+
+@dataclass
+class PPOConfig(PolicyGradientConfig):
+    """``algo=ppo``: torchrl ``ClipPPOLoss``, ``ppo_epochs`` passes of shuffled minibatches."""
+
+    name: PPOName = PPOName.ppo
+    clip_epsilon: float = 0.2
     ppo_epochs: int = 4
     minibatch_size: int = 256
+
+
+@dataclass
+class A2CConfig(PolicyGradientConfig):
+    """``algo=a2c``: torchrl ``A2CLoss``, one update on each whole batch."""
+
+    name: A2CName = A2CName.a2c
+    frames_per_batch: int = 512
+
+
+#: ``conf/algo/<option>.yaml`` -> its schema (registered as ``schema/algo/<option>``)
+ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
+    "ddqn": DDQNConfig,
+    "ddqn_guided": GuidedDDQNConfig,
+    "dueling_dqn": DuelingDQNConfig,
+    "ppo": PPOConfig,
+    "a2c": A2CConfig,
+}
+
+
+def _option(schema: type) -> str:
+    return next((n for n, s in ALGO_SCHEMAS.items() if s is schema), schema.__name__)
+
+
+def check_algo(algo: Any) -> None:
+    """Refuse what the schemas cannot express: ``guided=true`` outside ``algo=ddqn_guided``.
+
+    ``algo`` is a schema instance or Hydra's node of one.
+
+    >>> check_algo(GuidedDDQNConfig())
+    >>> check_algo(DDQNConfig(guided=True))
+    Traceback (most recent call last):
+    ...
+    ValueError: algo.guided=true needs the guided keys: use algo=ddqn_guided (not algo=ddqn)
+    """
+    schema = type(algo)
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(algo, DictConfig):
+            schema = OmegaConf.get_type(algo)
+    except ImportError:  # pragma: no cover - omegaconf comes with hydra
+        pass
+    if getattr(algo, "guided", False) and not issubclass(schema, GuidedDDQNConfig):
+        raise ValueError(
+            "algo.guided=true needs the guided keys: use algo=ddqn_guided "
+            f"(not algo={_option(schema)})"
+        )

@@ -274,7 +274,7 @@ def train_policy_gradient(
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(algo.frames_per_batch * cfg.env.num_agvs, device=device),
         sampler=SamplerWithoutReplacement(),
-        batch_size=algo.minibatch_size,
+        batch_size=getattr(algo, "minibatch_size", None),  # A2C's schema has none
     )
     loss_names = ("loss_objective", "loss_critic", "loss_entropy")
 

@@ -92,7 +92,27 @@ CASES = [
         2,
         r"frames_per_batch \(\d+\) must be a multiple of env.num_envs \(3\)",
     ),
-    ("unknown_algorithm", "train", ["algo.name=sac"], 2, r"algo.name must be one of"),
+    (
+        "unknown_algorithm",
+        "train",
+        ["algo.name=sac"],
+        1,
+        r"Invalid value 'sac', expected one of \[ddqn, dueling_dqn\]",
+    ),
+    (
+        "key_of_another_algorithm",
+        "train",
+        ["algo=ppo", "algo.margin=0.5"],
+        1,
+        r"Key 'margin' not in 'PPOConfig'\s+full_key: algo.margin",
+    ),
+    (
+        "guided_without_its_schema",
+        "train",
+        [*TINY, "algo.guided=true"],
+        2,
+        r"algo.guided=true needs the guided keys: use algo=ddqn_guided \(not algo=ddqn\)",
+    ),
     ("resume_missing", "train", [*TINY, "resume={tmp}/nowhere"], 2, r"resume=.* does not exist"),
     (
         "fresh_start_in_a_used_run_directory",

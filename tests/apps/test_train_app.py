@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -34,14 +35,9 @@ def _compose(overrides):
 
 
 def test_presets_compose():
-    for name in (
-        "quickstart",
-        "guided_1agv",
-        "paper_1agv",
-        "paper_2agv",
-        "paper_4agv",
-        "paper_8agv",
-    ):
+    presets = sorted(p.stem for p in (Path(CONFIG_PATH) / "experiment").glob("*.yaml"))
+    assert {"quickstart", "guided_1agv", "guided_8agv", "paper_1agv", "paper_8agv"} <= set(presets)
+    for name in presets:
         cfg = _compose([f"experiment={name}"])
         assert cfg.experiment == name
     assert _compose(["experiment=paper_1agv"]).env.num_actions == 4
@@ -49,6 +45,34 @@ def test_presets_compose():
     assert _compose(["experiment=quickstart"]).algo.guided is True
     assert _compose(["algo=dueling_dqn"]).algo.name == "dueling_dqn"
     assert _compose(["algo=ppo"]).algo.name == "ppo"
+
+
+def test_each_algorithm_composes_with_its_own_schema():
+    from omegaconf import OmegaConf
+
+    from sdqn_torchrl.config import ALGO_SCHEMAS, DDQNConfig
+
+    for option, schema in ALGO_SCHEMAS.items():
+        algo = _compose([f"algo={option}"]).algo
+        assert OmegaConf.get_type(algo) is schema
+        assert set(algo) == {f.name for f in dataclasses.fields(schema)}
+    # the guided and dueling schemas inherit DDQNConfig's defaults: ddqn.yaml must equal them
+    assert OmegaConf.to_container(_compose(["algo=ddqn"]).algo) == dataclasses.asdict(DDQNConfig())
+    # string choices are checked at composition
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException) as err:
+        _compose(["algo.target_update=sometimes"])
+    assert "expected one of [hard, soft]" in str(err.value.__cause__)
+
+
+def test_a_key_of_another_algorithm_fails_naming_the_key_and_the_algorithm(tmp_path):
+    out = _run(["algo=ppo", "algo.margin=0.5", "--cfg", "job"], tmp_path)
+    assert out.returncode == 1
+    assert "Key 'margin' not in 'PPOConfig'" in out.stderr and "full_key: algo.margin" in out.stderr
+    # the key composes under the algorithm that has it
+    ok = _run(["algo=ddqn_guided", "algo.margin=0.5", "--cfg", "job"], tmp_path)
+    assert ok.returncode == 0 and "margin: 0.5" in ok.stdout
 
 
 def test_unknown_key_and_wrong_type_fail_before_running():

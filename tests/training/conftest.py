@@ -2,12 +2,15 @@ from __future__ import annotations
 
 import pytest
 
-from sdqn_torchrl.config import TrainConfig
+from sdqn_torchrl.config import GuidedDDQNConfig, TrainConfig
 
 
 def tiny_config(**algo) -> TrainConfig:
-    """A run that takes seconds: few envs, few frames, short evaluation."""
+    """A run that takes seconds: few envs, few frames, short evaluation (``guided=True``:
+    ``algo=ddqn_guided``'s schema)."""
     cfg = TrainConfig()
+    if algo.get("guided"):
+        cfg.algo = GuidedDDQNConfig()
     cfg.env.num_envs = 4
     cfg.env.num_actions = 4
     cfg.algo.total_frames = 256

@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from sdqn_torchrl.config import TrainConfig
+from sdqn_torchrl.config import ALGO_SCHEMAS, TrainConfig
 from sdqn_torchrl.training import CheckpointMismatchError, make_env, train_policy_gradient
 from sdqn_torchrl.training.policy_gradient import (
     agent_samples,
@@ -20,14 +20,14 @@ from sdqn_torchrl.training.policy_gradient import (
 
 def pg_config(name: str, **algo) -> TrainConfig:
     """A PPO / A2C run of a few seconds: 4 warehouses x 2 AGVs, 128 frames, short evaluations."""
-    cfg = TrainConfig()
+    cfg = TrainConfig(algo=ALGO_SCHEMAS[name]())
     cfg.env.num_envs = 4
     cfg.env.num_agvs = 2
-    cfg.algo.name = name
     cfg.algo.total_frames = 128
     cfg.algo.frames_per_batch = 64
-    cfg.algo.minibatch_size = 32
-    cfg.algo.ppo_epochs = 2
+    if name == "ppo":  # A2C has neither key (one update on each whole batch)
+        cfg.algo.minibatch_size = 32
+        cfg.algo.ppo_epochs = 2
     cfg.algo.lr = 1e-3
     cfg.collision.limit = 10  # the paper's setting for this comparison
     cfg.eval.jobs = 1

@@ -1,4 +1,8 @@
 # Double DQN + prioritized replay + hard target updates (the paper's "DQN").
+# Schema: sdqn_torchrl/config/algo.py DDQNConfig (a key of another algorithm is an error).
+defaults:
+  - /schema/algo/ddqn@_here_
+  - _self_
 name: ddqn
 total_frames: 200000
 frames_per_batch: 128
@@ -18,4 +22,3 @@ tau: 0.005
 eps_start: 1.0
 eps_end: 0.02
 eps_frames: 60000
-guided: false

@@ -1,10 +1,10 @@
 # DDQN guided by the shortest-path planner: behaviour cloning on planner-labelled states
 # (demonstrations, then the learner's own states: DAgger), then DDQN fine-tuning with a DQfD
-# large-margin loss towards the planner's action.
+# large-margin loss towards the planner's action. Schema: GuidedDDQNConfig (DDQNConfig's keys,
+# whose defaults are ddqn.yaml's, plus the guidance keys).
 defaults:
-  - ddqn
+  - /schema/algo/ddqn_guided@_here_
   - _self_
-guided: true
 demo_frames: 4096
 bc_updates: 6000
 bc_lr: 1.0e-3
