@@ -115,7 +115,7 @@ class TrainConfig:
     save_buffer: bool = False
     resume: str | None = None  # a run directory or a checkpoint path
     # keys a resume may change although they define what the run learns (e.g. [algo.lr]);
-    # algo.total_frames and eval.every_frames may always change (checkpointing.RESUME_FREE)
+    # algo.total_frames and eval.every_frames may always change (training/resume.py RESUME_FREE)
     resume_allow: list[str] = field(default_factory=list)
     progress: bool = True
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the run

@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 from sdqn_torchrl.training.allocator import ALLOCATORS, configure_allocator
-from sdqn_torchrl.training.checkpointing import (
-    CheckpointMismatchError,
-    check_architecture,
-    resolve_resume,
-)
+from sdqn_torchrl.training.checkpointing import CheckpointMismatchError, resolve_resume
 from sdqn_torchrl.training.collectors import COLLECTORS, make_collector, push_weights
 from sdqn_torchrl.training.distill import bias_free_copy, distill
 from sdqn_torchrl.training.dqn import (
@@ -24,6 +20,7 @@ from sdqn_torchrl.training.inference import InferencePolicy
 from sdqn_torchrl.training.policy_files import load_policy_weights, load_qnet, trained_policy_file
 from sdqn_torchrl.training.policy_gradient import train_policy_gradient
 from sdqn_torchrl.training.precision import resolve_precision
+from sdqn_torchrl.training.resume import check_architecture
 
 __all__ = [
     "ALLOCATORS",

@@ -43,7 +43,7 @@ from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import DuelingQNet, PaperQNet
 from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.allocator import configure_allocator
-from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
+from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint
 from sdqn_torchrl.training.collectors import collector_kind, make_collector, push_weights
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
 from sdqn_torchrl.training.guided import (
@@ -56,6 +56,7 @@ from sdqn_torchrl.training.guided import (
 )
 from sdqn_torchrl.training.inference import InferencePolicy
 from sdqn_torchrl.training.precision import resolve_precision
+from sdqn_torchrl.training.resume import start_run_checkpointer
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = [

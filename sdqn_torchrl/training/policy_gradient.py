@@ -40,9 +40,10 @@ from sdqn_torchrl._io import atomic_torch_save, atomic_write_json
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
 from sdqn_torchrl.streams import stream_seed
-from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
+from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint
 from sdqn_torchrl.training.dqn import _config_dict, _plot_curve, record_evaluation
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
+from sdqn_torchrl.training.resume import start_run_checkpointer
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = [

@@ -104,7 +104,7 @@ def test_legacy_checkpoint_without_integrity_file_still_resumes(tmp_path, caplog
 def test_a_fresh_start_in_a_killed_runs_directory_removes_its_temporaries(tmp_path):
     from omegaconf import OmegaConf
 
-    from sdqn_torchrl.training.checkpointing import start_run_checkpointer
+    from sdqn_torchrl.training.resume import start_run_checkpointer
 
     stale = tmp_path / "checkpoints" / ".checkpoint-000000000128.partial-0123456789ab"
     stale.mkdir(parents=True)
