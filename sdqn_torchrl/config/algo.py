@@ -15,6 +15,10 @@ too:
 Traceback (most recent call last):
 ...
 AttributeError: algo.margin is not a key of PPOConfig (algo=ppo); it is a key of algo=ddqn_guided
+>>> DDQNConfig().name = "a2c"
+Traceback (most recent call last):
+...
+ValueError: algo.name='a2c' is not a DDQNConfig name (one of ['ddqn', 'dueling_dqn']): use A2CConfig()
 """
 
 from __future__ import annotations
@@ -105,6 +109,16 @@ class AlgoConfig:
                 f"algo.{key} is not a key of {type(self).__name__} "
                 f"(algo={_option(type(self))}); {where}"
             )
+        names = getattr(type(self), "__dataclass_fields__", {}).get("name")
+        if key == "name" and names is not None and isinstance(names.default, StrEnum):
+            allowed = [m.value for m in type(names.default)]
+            if str(value) not in allowed:
+                other = ALGO_SCHEMAS.get(str(value))
+                hint = f": use {other.__name__}()" if other else ""
+                raise ValueError(
+                    f"algo.name={value!r} is not a {type(self).__name__} name "
+                    f"(one of {allowed}){hint}"
+                )
         super().__setattr__(key, value)
 
 
