@@ -156,7 +156,7 @@ CASES = [
         "convert",
         [*STAGE, "encoder.pod_map=true", "source={run}"],
         2,
-        r"does not match this configuration \(in_channels: file 5 vs config 6\)",
+        r"policy_best.pt. holds a different network: in_channels: file 5 vs network 6",
     ),
     (
         "dataset_other_settings",
