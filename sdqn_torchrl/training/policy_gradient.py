@@ -41,9 +41,10 @@ from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
 from sdqn_torchrl.streams import stream_seed
-from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
+from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint
 from sdqn_torchrl.training.dqn import _config_dict, _plot_curve, record_evaluation
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
+from sdqn_torchrl.training.resume import start_run_checkpointer
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = [
@@ -170,9 +171,9 @@ def make_gae(cfg: Any, critic: ValueOperator | None) -> GAE:
     ``("next", "agents", "state_value")``).
 
     Examples:
-        >>> from sdqn_torchrl.config import TrainConfig
+        >>> from sdqn_torchrl.config import PPOConfig, TrainConfig
         >>> from sdqn_torchrl.training import make_env
-        >>> cfg = TrainConfig()
+        >>> cfg = TrainConfig(algo=PPOConfig())
         >>> env = make_env(cfg, batch_size=2, seed=0)
         >>> actor, critic = make_actor_critic(cfg, env.full_action_spec_unbatched, (16, 16))
         >>> batch = env.rollout(4, actor, break_when_any_done=False)  # [2, 4]
@@ -237,9 +238,9 @@ def train_policy_gradient(
 
     Examples:
         >>> import tempfile
-        >>> from sdqn_torchrl.config import TrainConfig
-        >>> cfg = TrainConfig(progress=False)
-        >>> cfg.algo.name, cfg.algo.total_frames, cfg.algo.frames_per_batch = "a2c", 32, 32
+        >>> from sdqn_torchrl.config import A2CConfig, TrainConfig
+        >>> algo = A2CConfig(total_frames=32, frames_per_batch=32)
+        >>> cfg = TrainConfig(algo=algo, progress=False)
         >>> cfg.env.num_envs, cfg.eval.jobs, cfg.eval.max_steps = 4, 1, 10
         >>> summary = train_policy_gradient(cfg, tempfile.mkdtemp())
         >>> summary["frames"], summary["updates"]
@@ -275,7 +276,7 @@ def train_policy_gradient(
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(algo.frames_per_batch * cfg.env.num_agvs, device=device),
         sampler=SamplerWithoutReplacement(),
-        batch_size=algo.minibatch_size,
+        batch_size=getattr(algo, "minibatch_size", None),  # A2C's schema has none
     )
     loss_names = ("loss_objective", "loss_critic", "loss_entropy")
 
