@@ -1,6 +1,6 @@
 # @package _global_
 # sdqn-report: rebuild the paper's evidence into out_dir from existing runs (no training).
-# Schema: sdqn_torchrl/config.py (ReportConfig). Paths are relative to the repository root.
+# Schema: sdqn_torchrl/config/ (ReportConfig). Paths are relative to the repository root.
 defaults:
   - /base_report
   - override /hydra/job_logging: stdout  # no report.log in the current directory
@@ -15,7 +15,7 @@ scales: [1.0, 3.0, 5.0, 7.0]
 # 200k-state students; fleet_8agv_v4/v5: the SNN-aware fine-tuned 8-AGV student.
 fleet_runs:
   "1": results/protocol_1agv  # student 7 re-measured under the evaluation protocol
-  "2": [results/fleet_2agv_v3/snn_ft5, results/fleet_2agv_v3, results/fleet_2agv_v2, results/fleet_2agv]
+  "2": [results/fleet_2agv_v4/g_quantized, results/fleet_2agv_v3/snn_ft5, results/fleet_2agv_v3, results/fleet_2agv_v2, results/fleet_2agv]
   "4": results/fleet_4agv
   "8": [results/fleet_8agv_v4/v5, results/fleet_8agv_v4, results/fleet_8agv_v2, results/fleet_8agv]
 
