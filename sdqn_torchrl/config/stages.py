@@ -55,7 +55,7 @@ class DistillConfig:
     # states join the training side, the run's own held-out episodes stay the only measured ones
     extra_trajectories: list[str] = field(default_factory=list)
     # quantisation-aware distillation: the training forward passes quantise activations like the
-    # converted SNN (cfg.convert's T, k, spike mode; training/distill.py spike_count_logits) and
+    # converted SNN (cfg.convert's T, k, spike mode; sdqn_torchrl/snn/quantization.py) and
     # keep-best reads the SNN's agreement; fp32 only
     quantized: bool = False
 

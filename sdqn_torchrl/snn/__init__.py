@@ -7,7 +7,8 @@ Modules: ``conversion`` (ANN checks, AvgPool -> SumPool, ``sinabs.from_model``),
 (:class:`SpikingQNet`), ``fast_engine`` (its inference engine), ``sequence`` (the sinabs layer
 sequence inside any spiking network, T, input shape), ``simulate`` (per-action values of any
 sinabs network), ``metrics`` (CR, ties), ``policy`` (swap the SNN into a ``QValueActor``),
-``finetune`` (training through the SNN's surrogate gradients).
+``finetune`` (training through the SNN's surrogate gradients), ``quantization`` (the SNN's
+spike counts in one ANN pass, for quantisation-aware distillation).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from sdqn_torchrl.snn.metrics import (
 )
 from sdqn_torchrl.snn.network import SpikingQNet
 from sdqn_torchrl.snn.policy import to_spiking_policy
+from sdqn_torchrl.snn.quantization import spike_count_logits
 from sdqn_torchrl.snn.sequence import as_sinabs_sequential, infer_input_shape, infer_num_timesteps
 from sdqn_torchrl.snn.simulate import run_frames, spiking_q_values
 
@@ -37,6 +39,7 @@ __all__ = [
     "infer_input_shape",
     "infer_num_timesteps",
     "run_frames",
+    "spike_count_logits",
     "spiking_finetune",
     "spiking_q_values",
     "tied_fraction",

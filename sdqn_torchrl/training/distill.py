@@ -23,7 +23,9 @@ from tensordict.utils import NestedKey
 from torch import nn
 from tqdm.auto import tqdm
 
-__all__ = ["bias_free_copy", "distill", "spike_count_logits"]
+from sdqn_torchrl.snn.quantization import spike_count_logits
+
+__all__ = ["bias_free_copy", "distill"]
 
 logger = logging.getLogger(__name__)
 
@@ -110,56 +112,6 @@ def holdout_split(
     heldout_idx, train_idx = held.nonzero().squeeze(1), (~held).nonzero().squeeze(1)
     n_heldout = int(heldout_idx.numel())
     return train_idx, (heldout_idx if n_heldout else train_idx), n_heldout
-
-
-def _floor_ste(value: torch.Tensor, timesteps: int, single_spike: bool) -> torch.Tensor:
-    """``floor(T x) / T`` (at most ``T`` spikes: ``single_spike``) forward, identity backward."""
-    counts = torch.floor(value * timesteps)
-    if single_spike:
-        counts = counts.clamp(max=timesteps)
-    return value + (counts / timesteps - value).detach()
-
-
-def spike_count_logits(
-    net: nn.Module,
-    x: torch.Tensor,
-    timesteps: int,
-    first_layer_scale: float,
-    spike_mode: str = "multi",
-) -> torch.Tensor:
-    """The ANN's forward pass with every ReLU replaced by the IF neurons' spike-count quantisation.
-
-    The converted SNN (``SpikingQNet.from_ann``: IF neurons, threshold 1, subtractive reset,
-    the first layer's weights times ``k``) fed a constant current ``I`` for ``T`` steps emits
-    exactly ``floor(T I)`` spikes, so its rates are multiples of ``1/T``. Here each ReLU output
-    ``r`` becomes ``floor(T r) / T`` (straight-through gradient: the ReLU's), the input is
-    scaled by ``k``, and the output layer is quantised like the SNN's spiking readout; the
-    result is returned as spike counts (x T), the logits of hard-label cross-entropy. Deeper
-    layers get uneven spike trains in the SNN, so this is the SNN's function up to its
-    temporal effects (early spikes, the membrane floor): a cheap proxy (one ANN pass instead
-    of T steps) for quantisation-aware distillation, which ``spiking_finetune`` then finishes
-    on the real SNN.
-
-    Examples:
-        >>> import torch
-        >>> from sdqn_torchrl.modules.qnet import PaperQNet
-        >>> net = PaperQNet(5, 5, bias=False)
-        >>> counts = spike_count_logits(net, torch.rand(2, 5, 16, 16).lt(0.1).float(), 4, 7.0)
-        >>> counts.shape, bool(counts.detach().frac().eq(0).all())
-        (torch.Size([2, 5]), True)
-    """
-    single = spike_mode == "single"
-    layers = [m for m in net.modules() if not list(m.children())]
-    h = x * first_layer_scale
-    for layer in layers:
-        if isinstance(layer, nn.ReLU):
-            h = _floor_ste(torch.relu(h), timesteps, single)
-        else:
-            h = layer(h)
-    # the spiking readout: an IF layer after the last weight layer; its gradient passes
-    # everywhere (a ReLU's would stop at the negative outputs the teacher's action must raise)
-    clipped = torch.relu(h)
-    return (h + (_floor_ste(clipped, timesteps, single) - h).detach()) * timesteps
 
 
 def cross_entropy_epoch(

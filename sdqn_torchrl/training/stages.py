@@ -23,10 +23,10 @@ from sdqn_torchrl._io import atomic_torch_save, atomic_write_json, file_sha256
 from sdqn_torchrl.training.collect import (
     collect_trajectories,
     dataset_settings,
-    extra_training_states,
     load_split,
 )
 from sdqn_torchrl.training.dqn import make_qvalue_actor
+from sdqn_torchrl.training.extra_states import extra_training_states
 from sdqn_torchrl.training.policy_files import load_qnet, trained_ann_path
 
 __all__ = [

@@ -10,9 +10,9 @@ from tensordict import TensorDict
 from torch import nn
 
 from sdqn_torchrl.modules.qnet import PaperQNet
-from sdqn_torchrl.snn import SpikingQNet
+from sdqn_torchrl.snn import SpikingQNet, spike_count_logits
 from sdqn_torchrl.training import distill
-from sdqn_torchrl.training.distill import bias_free_copy, holdout_split, spike_count_logits
+from sdqn_torchrl.training.distill import bias_free_copy, holdout_split
 
 GRID = (8, 8)  # the paper's network on a small grid keeps the tests fast
 
