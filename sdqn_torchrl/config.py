@@ -227,6 +227,9 @@ class CollectorConfig:
     stacks ``frames_per_batch / num_workers`` frames of every node (default; ``false``:
     first-come-first-served batches, where torchrl 0.15 always serves the lowest ready rank
     first, so a learner slower than one node's collection keeps taking that node's batches).
+    ``push_every``: send the policy's weights to the workers after every this many batches
+    (default 1: after every update round; ``k > 1`` saves learner CPU at the price of workers
+    acting with weights up to ``k`` rounds old, see ``collectors.push_every``).
     """
 
     name: str = "single"
@@ -236,6 +239,7 @@ class CollectorConfig:
     tcp_port: int = 10_003
     sync: bool = True
     slurm: dict[str, Any] = field(default_factory=dict)
+    push_every: int = 1
 
 
 @dataclass

@@ -33,6 +33,7 @@ import os
 from typing import Any
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.envs.utils import ExplorationType
 
@@ -41,6 +42,8 @@ __all__ = [
     "LAUNCHERS",
     "collector_kind",
     "make_collector",
+    "policy_weights",
+    "push_every",
     "push_weights",
     "worker_seeds",
 ]
@@ -53,6 +56,19 @@ def collector_kind(cfg: Any) -> str:
     """``cfg.collector.name`` (``"single"`` for configs without a ``collector`` section)."""
     ccfg = getattr(cfg, "collector", None)
     return "single" if ccfg is None else str(ccfg.name)
+
+
+def push_every(cfg: Any) -> int:
+    """``cfg.collector.push_every``: push the weights after every this many batches (default 1).
+
+    ``1`` (the default) sends the policy after every update round, so a worker collects each
+    batch with the weights of at most one round ago. ``k > 1`` sends them after every ``k``-th
+    round only: ``k - 1`` fewer pushes per ``k`` batches (less learner CPU), at the price of
+    workers acting with weights up to ``k`` rounds old (and epsilon up to ``k`` batches behind
+    the learner's frame counter). A staleness trade-off, off by default.
+    """
+    ccfg = getattr(cfg, "collector", None)
+    return int(getattr(ccfg, "push_every", 1) or 1) if ccfg is not None else 1
 
 
 def worker_seeds(seed: int, num_workers: int) -> list[int]:
@@ -94,6 +110,11 @@ def _check(cfg: Any) -> None:
         )
     if ccfg.name != "single" and ccfg.num_workers < 1:
         raise ValueError(f"collector.num_workers must be >= 1, got {ccfg.num_workers}")
+    if int(getattr(ccfg, "push_every", 1)) < 1:
+        raise ValueError(
+            f"collector.push_every must be >= 1 (1: push the weights after every update "
+            f"round), got {ccfg.push_every}"
+        )
     if ccfg.name == "distributed" and ccfg.launcher not in LAUNCHERS:
         raise ValueError(
             f"collector.launcher must be one of {', '.join(LAUNCHERS)}, got {ccfg.launcher!r}"
@@ -216,19 +237,36 @@ def make_collector(
         launcher=ccfg.launcher,
         tcp_port=int(ccfg.tcp_port),
         slurm_kwargs=dict(ccfg.slurm) if ccfg.slurm else None,
-        # after each batch the learner consumed, its worker gets the current weights before
-        # it collects again (torchrl's weight-sync scheme, a gloo send)
-        update_interval=1,
+        # after each batch the learner consumed (push_every: each k-th), its worker gets the
+        # current weights before it collects again (torchrl's weight-sync scheme, a gloo send)
+        update_interval=push_every(cfg),
         device=device,
     )
 
 
-def push_weights(collector) -> None:
+def policy_weights(policy: torch.nn.Module) -> TensorDictBase:
+    """The policy's parameters and buffers as a TensorDict of the live tensors.
+
+    Built once per collector: it always reads the current values, so :func:`push_weights`
+    need not extract them from the module tree at every push.
+
+    Examples:
+        >>> weights = policy_weights(torch.nn.Linear(2, 1))
+        >>> sorted(weights.keys())
+        ['bias', 'weight']
+    """
+    return TensorDict.from_module(policy)
+
+
+def push_weights(collector, weights: TensorDictBase | None = None) -> None:
     """Send the learner's policy weights (and buffers: epsilon) to the collector's workers.
 
     ``single`` shares the module with the learner (nothing to send); the multi-process
-    collectors copy into their shared-memory weights; ``distributed`` already sends to each
-    worker before it collects its next batch (``update_interval=1``).
+    collectors copy ``weights`` (:func:`policy_weights`; ``None``: extracted from the policy)
+    into their shared-memory weights; ``distributed`` already sends to each worker before it
+    collects its next batch (``update_interval``).
     """
-    if isinstance(collector, (MultiSyncCollector, MultiAsyncCollector, Collector)):
+    if isinstance(collector, (MultiSyncCollector, MultiAsyncCollector)):
+        collector.update_policy_weights_(weights)
+    elif isinstance(collector, Collector):
         collector.update_policy_weights_()

@@ -35,7 +35,7 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from sdqn_torchrl._io import atomic_savefig, atomic_torch_save, atomic_write, atomic_write_json
@@ -44,8 +44,15 @@ from sdqn_torchrl.modules import DuelingQNet, PaperQNet
 from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.allocator import configure_allocator
 from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
-from sdqn_torchrl.training.collectors import collector_kind, make_collector, push_weights
+from sdqn_torchrl.training.collectors import (
+    collector_kind,
+    make_collector,
+    policy_weights,
+    push_every,
+    push_weights,
+)
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
+from sdqn_torchrl.training.exploration import BatchedEGreedyModule
 from sdqn_torchrl.training.guided import (
     ExpertLabeller,
     agents_to_samples,
@@ -62,6 +69,7 @@ __all__ = [
     "seed_everything",
     "build_qnet",
     "make_qvalue_actor",
+    "FlatQValueActor",
     "agents_to_samples",
     "ExpertLabeller",
     "behaviour_cloning_step",
@@ -103,11 +111,45 @@ def build_qnet(cfg: Any, in_channels: int, num_actions: int, grid_shape) -> nn.M
     raise ValueError(f"model.name must be 'paper_qnet' or 'dueling_qnet', got {name!r}")
 
 
+class FlatQValueActor(QValueActor):
+    """A :class:`QValueActor` over flat keys whose forward calls the network directly.
+
+    Same submodules, keys and parameter names as ``QValueActor(net, in_keys=["observation"],
+    action_space="categorical")`` (so a loss or checkpoint built on one loads into the other),
+    the same outputs (``action`` = argmax, ``action_value``, ``chosen_action_value``), without
+    the generic ``TensorDictSequential`` / ``QValueModule`` dispatch: the value network of
+    :class:`~torchrl.objectives.DQNLoss` runs three times per update, and that dispatch cost
+    ~0.3 ms of learner CPU per call (``benchmarks/bench_training.py --collector``).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Categorical
+        >>> from sdqn_torchrl.modules import PaperQNet
+        >>> actor = FlatQValueActor(
+        ...     PaperQNet(5, 4), in_keys=["observation"], spec=Categorical(4),
+        ...     action_space="categorical",
+        ... )
+        >>> out = actor(TensorDict(observation=torch.zeros(3, 5, 16, 16), batch_size=[3]))
+        >>> out["action"].shape, out["action_value"].shape, out["chosen_action_value"].shape
+        (torch.Size([3]), torch.Size([3, 4]), torch.Size([3, 1]))
+    """
+
+    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
+        q = self.module[0].module(tensordict.get(self.in_keys[0]))
+        action = torch.argmax(q, dim=-1)
+        action_key, value_key, chosen_key = self.module[1].out_keys
+        tensordict.set(action_key, action)
+        tensordict.set(value_key, q)
+        tensordict.set(chosen_key, q.gather(-1, action.unsqueeze(-1)))
+        return tensordict
+
+
 def make_qvalue_actor(net: nn.Module, num_actions: int, multi_agent: bool = True) -> QValueActor:
     """A greedy :class:`QValueActor` around ``net``.
 
     ``multi_agent=True`` reads ``("agents", "observation")`` and writes ``("agents", "action")``
-    (what the env consumes); ``False`` uses flat keys, for the loss on per-agent samples.
+    (what the env consumes); ``False`` uses flat keys, for the loss on per-agent samples
+    (a :class:`FlatQValueActor`).
     """
     spec = Categorical(num_actions)
     if multi_agent:
@@ -120,7 +162,7 @@ def make_qvalue_actor(net: nn.Module, num_actions: int, multi_agent: bool = True
             action_value_key=("agents", "action_value"),
             chosen_action_value_key=("agents", "chosen_action_value"),
         )
-    return QValueActor(net, in_keys=["observation"], spec=spec, action_space="categorical")
+    return FlatQValueActor(net, in_keys=["observation"], spec=spec, action_space="categorical")
 
 
 def _config_dict(cfg: Any) -> dict:
@@ -296,7 +338,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     actor = make_qvalue_actor(net, num_actions)
     flat_actor = make_qvalue_actor(net, num_actions, multi_agent=False)
     eps_start = float(algo.eps_start)
-    egreedy = EGreedyModule(
+    # torchrl's EGreedyModule with an O(1)-op annealing step (the same schedule, bit for bit)
+    egreedy = BatchedEGreedyModule(
         env.full_action_spec_unbatched,
         eps_init=eps_start,
         eps_end=float(algo.eps_end),
@@ -430,7 +473,9 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
             )
             if kind == "single":
                 collector.set_seed(cfg.seed + run_state["updates"])
-            for batch in collector:
+            weights = policy_weights(policy)  # the live tensors, read at every push
+            every = push_every(cfg)
+            for batches, batch in enumerate(collector, 1):
                 frames = batch.numel()
                 run_state["frames"] += frames
                 run_state["episodes"] += int(batch.get(("next", "done")).sum())
@@ -449,7 +494,8 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
                             buffer,
                         )
                         run_state["updates"] += 1
-                push_weights(collector)  # weights and epsilon to the workers
+                if batches % every == 0:  # weights and epsilon to the workers
+                    push_weights(collector, weights)
                 run_state["wall_clock"] = time.perf_counter() - started
                 if run_state["frames"] % max(1, cfg.logger.log_every_frames) < frames:
                     stats = {

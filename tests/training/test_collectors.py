@@ -9,7 +9,12 @@ import torch
 from torchrl.modules import EGreedyModule
 
 from sdqn_torchrl.config import TrainConfig
-from sdqn_torchrl.training.collectors import make_collector, push_weights, worker_seeds
+from sdqn_torchrl.training.collectors import (
+    make_collector,
+    policy_weights,
+    push_weights,
+    worker_seeds,
+)
 from sdqn_torchrl.training.dqn import build_qnet, make_qvalue_actor, train_dqn
 from sdqn_torchrl.training.env_factory import make_env, observation_channels
 from sdqn_torchrl.training.guided import ExpertLabeller
@@ -109,7 +114,8 @@ def test_multiprocess_collectors_follow_the_learners_weights_and_epsilon(kind, t
             assert torch.equal(first[key], expected[key])
         _always(net, 1)
         egreedy.eps.fill_(0.0)
-        push_weights(collector)
+        # the weights extracted at each push, or the live tensors gathered once (train_dqn)
+        push_weights(collector, policy_weights(policy) if kind == "multi_async" else None)
         batches = [next(it) for _ in range(3)]
         assert all(b.numel() == 16 for b in batches)
         assert bool((batches[-1]["agents", "action"] == 1).all())
@@ -123,6 +129,27 @@ def test_multi_sync_refuses_a_batch_it_cannot_split(tiny):
     cfg.collector.name, cfg.collector.num_workers = "multi_sync", 2
     with pytest.raises(ValueError, match="multiple of 8"):
         make_collector(cfg, None, seed=0)
+
+
+def test_push_every_must_be_positive(tiny):
+    cfg = tiny()
+    cfg.collector.name, cfg.collector.push_every = "multi_async", 0
+    with pytest.raises(ValueError, match="collector.push_every must be >= 1"):
+        make_collector(cfg, None, seed=0)
+
+
+@pytest.mark.parametrize("every,pushes", [(1, 4), (2, 2), (3, 1)])
+def test_train_dqn_pushes_the_weights_after_every_push_every_batches(
+    every, pushes, tmp_path, tiny, monkeypatch
+):
+    import sdqn_torchrl.training.dqn as dqn
+
+    calls = []
+    monkeypatch.setattr(dqn, "push_weights", lambda collector, weights=None: calls.append(1))
+    cfg = tiny()
+    cfg.collector.push_every = every
+    dqn.train_dqn(cfg, tmp_path)  # 256 frames = 4 batches of 64
+    assert len(calls) == pushes
 
 
 def test_unknown_collector_is_a_clear_error():

@@ -586,3 +586,42 @@ def test_ddqn_after_behaviour_cloning_cannot_end_worse_than_the_hand_over(
     assert not _equal(_weights(tuned / "policy.pt"), hand_over)  # fine-tuning did move them
     kept = torch.load(tuned / "policy_best.pt", weights_only=True)["eval"]
     assert kept["updates"] == 0 and kept["action_length"] == 3600.0
+
+
+def test_flat_qvalue_actor_matches_torchrls_qvalue_actor_in_the_loss():
+    """The loss's value network: same outputs, loss, gradients and checkpoint keys as
+    torchrl's ``QValueActor`` (only the dispatch is skipped)."""
+    from torchrl.data import Categorical
+    from torchrl.modules import QValueActor
+
+    from sdqn_torchrl.training.dqn import FlatQValueActor, build_dqn_objective
+
+    torch.manual_seed(0)
+    net = PaperQNet(5, 4)
+    obs = (torch.rand(8, 5, 16, 16) < 0.1).float()
+    td = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.randint(4, (8,)),
+            "next": {
+                "observation": obs.flip(0),
+                "reward": torch.rand(8, 1),
+                "done": torch.zeros(8, 1, dtype=torch.bool),
+                "terminated": torch.zeros(8, 1, dtype=torch.bool),
+            },
+        },
+        [8],
+    )
+    ref = QValueActor(net, in_keys=["observation"], spec=Categorical(4), action_space="categorical")
+    flat = make_qvalue_actor(net, 4, multi_agent=False)
+    assert isinstance(flat, FlatQValueActor)
+    a, b = ref(td.clone()), flat(td.clone())
+    for key in ("action", "action_value", "chosen_action_value"):
+        assert torch.equal(a[key], b[key]), key
+    cfg = TrainConfig()
+    losses = [build_dqn_objective(cfg.algo, actor)[0] for actor in (ref, flat)]
+    assert list(losses[0].state_dict()) == list(losses[1].state_dict())
+    values = [loss(td.clone())["loss"] for loss in losses]
+    assert torch.equal(values[0], values[1])
+    grads = [torch.autograd.grad(v, list(net.parameters())) for v in values]
+    assert all(torch.equal(x, y) for x, y in zip(*grads))
