@@ -137,9 +137,18 @@ def build(cfg: Any, path: str, channels_last: bool | None = None) -> Setup:
     it = iter(collector)
     for _ in range(max(20, 4096 // cfg.algo.frames_per_batch)):  # warm-up and a buffer to sample
         buffer.extend(agents_to_samples(next(it)))
-    loss, target, optimizer = build_dqn_objective(
-        cfg.algo, make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False)
-    )
+    value = make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False)
+    if path == "before":  # torchrl's QValueActor in the loss (FlatQValueActor: issue 18)
+        from torchrl.data import Categorical
+        from torchrl.modules import QValueActor
+
+        value = QValueActor(
+            net,
+            in_keys=["observation"],
+            spec=Categorical(cfg.env.num_actions),
+            action_space="categorical",
+        )
+    loss, target, optimizer = build_dqn_objective(cfg.algo, value)
     if path == "before":  # the for-loop Adam of the code before issue 15
         optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr)
     return Setup(path, precision, cfg, net, collector, it, buffer, loss, target, optimizer)
@@ -272,61 +281,107 @@ def layout_table(cfg: Any, n: int, rounds: int) -> list[tuple[str, str, float]]:
     return [(p, fmt, s.updates[cfg.algo.batch_size]) for (p, fmt), s in setups.items()]
 
 
-def train_loop_rate(cfg: Any, kind: str, batches: int, warmup: int, workers: int) -> dict:
+#: the learner's per-batch work in ``train_loop_rate``, timed one by one (CPU ms per batch)
+STAGES = ("hand-over", "epsilon + counters", "samples + replay", "updates", "weight push")
+#: ``before``: the learner's per-batch code before issue 18's fourth round (torchrl's
+#: ``EGreedyModule.step``, torchrl's ``QValueActor`` as the loss's value network, weights
+#: extracted from the policy at every push); ``after``: today's ``train_dqn`` pieces
+LEARNERS = ("before", "after")
+
+
+def train_loop_rate(
+    cfg: Any, kind: str, batches: int, warmup: int, workers: int, learner: str = "after"
+) -> dict:
     """Frames/s and updates/s of ``train_dqn``'s DQN loop with ``collector=kind``.
 
     The loop of :func:`~sdqn_torchrl.training.train_dqn` without evaluation and checkpoints
     (which stay on the learner and cost the same for every kind): collector batch -> epsilon
     step -> per-AGV samples -> replay -> ``updates_per_batch`` DQN updates -> weights pushed to
-    the workers. ``warmup`` batches (worker start-up, a replay buffer to sample from) are not
-    timed. CPU time: the learner's process, and the workers' (children, counted once they
-    exited) where the collector runs them.
+    the workers (every ``collector.push_every`` batches). ``warmup`` batches (worker start-up,
+    a replay buffer to sample from) are not timed. CPU time: the learner's process (also per
+    stage of :data:`STAGES`), and the workers' (children, counted once they exited) where the
+    collector runs them. ``learner`` (:data:`LEARNERS`) picks the learner's code.
     """
     import resource
 
-    from sdqn_torchrl.training.collectors import collector_kind, make_collector, push_weights
-    from sdqn_torchrl.training.dqn import seed_everything
+    from torchrl.data import Categorical
+    from torchrl.modules import QValueActor
 
+    from sdqn_torchrl.training.collectors import (
+        collector_kind,
+        make_collector,
+        policy_weights,
+        push_every,
+        push_weights,
+    )
+    from sdqn_torchrl.training.dqn import seed_everything
+    from sdqn_torchrl.training.exploration import BatchedEGreedyModule
+
+    if learner not in LEARNERS:
+        raise ValueError(f"learner must be one of {LEARNERS}, got {learner!r}")
+    before = learner == "before"
     cfg.collector.name = kind
     cfg.collector.num_workers = workers if kind != "single" else 1
     seed_everything(0)
     precision = resolve_precision("auto", "cpu")
     env = make_env(cfg, cfg.env.num_envs, seed=0) if kind == "single" else None
     shape_env = env if env is not None else make_env(cfg, 1, seed=0)
-    net = build_qnet(
-        cfg, observation_channels(cfg), cfg.env.num_actions, shape_env.base_env.layout.shape
-    )
+    num_actions = cfg.env.num_actions
+    net = build_qnet(cfg, observation_channels(cfg), num_actions, shape_env.base_env.layout.shape)
     net.channels_last_(weights=collector_kind(cfg) != "distributed").set_precision(precision)
-    egreedy = EGreedyModule(
+    egreedy = (EGreedyModule if before else BatchedEGreedyModule)(
         shape_env.full_action_spec_unbatched,
         eps_init=1.0,
         eps_end=0.05,
         annealing_num_steps=10_000,
         action_key=("agents", "action"),
     )
-    policy = InferencePolicy(make_qvalue_actor(net, cfg.env.num_actions), egreedy)
-    loss, target, optimizer = build_dqn_objective(
-        cfg.algo, make_qvalue_actor(net, cfg.env.num_actions, multi_agent=False)
-    )
+    policy = InferencePolicy(make_qvalue_actor(net, num_actions), egreedy)
+    if before:
+        value = QValueActor(
+            net, in_keys=["observation"], spec=Categorical(num_actions), action_space="categorical"
+        )
+    else:
+        value = make_qvalue_actor(net, num_actions, multi_agent=False)
+    loss, target, optimizer = build_dqn_objective(cfg.algo, value)
     buffer = build_replay_buffer(cfg.algo, "cpu")
     algo = cfg.algo
     collector = make_collector(cfg, policy, env, seed=0)
+    weights = None if before else policy_weights(policy)
+    every = push_every(cfg)
     frames = updates = 0
+    stages = dict.fromkeys(STAGES, 0.0)
     t0 = c0 = None
-    for i, batch in enumerate(collector):
+    it = iter(collector)
+    for i in range(warmup + batches):
         if i == warmup:
             frames = updates = 0
+            stages = dict.fromkeys(STAGES, 0.0)
             t0, c0 = _clock()
+        t = time.process_time()
+        batch = next(it)
+        t1 = time.process_time()
+        stages["hand-over"] += t1 - t
         frames += batch.numel()
+        int(batch.get(("next", "done")).sum())  # train_dqn's episode counter
         egreedy.step(batch.numel())
+        t2 = time.process_time()
+        stages["epsilon + counters"] += t2 - t1
         buffer.extend(agents_to_samples(batch))
+        t3 = time.process_time()
+        stages["samples + replay"] += t3 - t2
         if len(buffer) >= algo.batch_size:
             for _ in range(algo.updates_per_batch):
                 dqn_update(buffer.sample(), algo, net, loss, optimizer, target, buffer)
                 updates += 1
-        push_weights(collector)
-        if i + 1 >= warmup + batches:
-            break
+        t4 = time.process_time()
+        stages["updates"] += t4 - t3
+        if (i + 1) % every == 0:
+            if before:
+                collector.update_policy_weights_()
+            else:
+                push_weights(collector, weights)
+        stages["weight push"] += time.process_time() - t4
     wall, cpu = _clock()
     wall, cpu = wall - t0, cpu - c0
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -337,12 +392,14 @@ def train_loop_rate(cfg: Any, kind: str, batches: int, warmup: int, workers: int
     )
     return {
         "kind": kind,
+        "learner": learner,
         "workers": cfg.collector.num_workers if kind != "single" else 0,
         "frames": frames,
         "updates": updates,
         "wall": wall,
         "learner_cpu": cpu,
         "worker_cpu": worker_cpu,
+        "stages_ms": {k: 1e3 * v / batches for k, v in stages.items()},
     }
 
 
@@ -359,36 +416,51 @@ def collector_main(args: Any, argv: list[str]) -> None:
         f"{resolve_precision('auto', 'cpu')}, load average at start: {load_average()}). "
         f"The DQN loop of `train_dqn` (no evaluation / checkpoints) on the `paper_<N>agv` "
         f"preset for {args.loop_batches} timed batches after {args.loop_warmup} untimed ones; "
-        "every batch gets the preset's updates, so updates per frame are equal across kinds. "
+        "every batch gets the preset's updates, so updates per frame are equal across kinds; "
+        f"weights pushed every {args.push_every} batch(es) (`collector.push_every`). "
         "Rates are wall clock (the point of worker processes is parallel cores); CPU: the "
         "learner's process in the timed window / the workers' whole lives incl. start-up "
         "(children, counted at shutdown). x = frames/s over "
-        "`single` in the same round; kinds alternate in "
-        f"{args.rounds} rounds.",
+        "`single` in the same round with the same learner code; x CPU = `single`'s learner CPU "
+        "per batch over this row's (what x would be if the learner is the bottleneck: a "
+        "load-robust proxy on a shared machine). learner: `before` = the learner's per-batch "
+        "code before issue 18's fourth round (torchrl's `EGreedyModule.step`, `QValueActor` in "
+        "the loss, weights extracted at every push), `after` = today's `train_dqn`. The "
+        f"learner's CPU ms per batch by stage: {', '.join(STAGES)}. Kinds and learners "
+        f"alternate in {args.rounds} rounds.",
         "",
-        "| AGVs | round | collector | workers | frames/s | updates/s | updates per frame | "
-        "learner CPU s | worker CPU s | x frames/s vs single |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| AGVs | round | learner | collector | workers | frames/s | updates/s | "
+        "updates per frame | learner CPU s | worker CPU s | x frames/s vs single | "
+        "x CPU | learner CPU ms per batch by stage |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for agvs in args.agvs:
         for r in range(args.rounds):
-            base = None
-            for kind in args.collector:
-                cfg = preset(agvs)
-                cfg.threads = args.threads
-                if kind == "distributed":
-                    cfg.collector.launcher = "mp"
-                res = train_loop_rate(cfg, kind, args.loop_batches, args.loop_warmup, args.workers)
-                fps = res["frames"] / res["wall"]
-                base = fps if kind == "single" or base is None else base
-                row = (
-                    f"| {agvs} | {r + 1} | {kind} | {res['workers']} | {fps:,.0f} | "
-                    f"{res['updates'] / res['wall']:.1f} | "
-                    f"{res['updates'] / max(res['frames'], 1):.4f} | "
-                    f"{res['learner_cpu']:.1f} | {res['worker_cpu']:.1f} | {fps / base:.2f} |"
-                )
-                lines.append(row)
-                print(row, flush=True)
+            for learner in args.learner:
+                base = base_cpu = None
+                for kind in args.collector:
+                    cfg = preset(agvs)
+                    cfg.threads = args.threads
+                    cfg.collector.push_every = args.push_every
+                    if kind == "distributed":
+                        cfg.collector.launcher = "mp"
+                    res = train_loop_rate(
+                        cfg, kind, args.loop_batches, args.loop_warmup, args.workers, learner
+                    )
+                    fps = res["frames"] / res["wall"]
+                    cpu = res["learner_cpu"]
+                    base = fps if kind == "single" or base is None else base
+                    base_cpu = cpu if kind == "single" or base_cpu is None else base_cpu
+                    stages = " / ".join(f"{v:.1f}" for v in res["stages_ms"].values())
+                    row = (
+                        f"| {agvs} | {r + 1} | {learner} | {kind} | {res['workers']} | "
+                        f"{fps:,.0f} | {res['updates'] / res['wall']:.1f} | "
+                        f"{res['updates'] / max(res['frames'], 1):.4f} | "
+                        f"{cpu:.1f} | {res['worker_cpu']:.1f} | {fps / base:.2f} | "
+                        f"{base_cpu / cpu:.2f} | {stages} |"
+                    )
+                    lines.append(row)
+                    print(row, flush=True)
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out_collectors is not None:
@@ -413,6 +485,16 @@ def main(argv: list[str] | None = None) -> None:
         help="measure the training loop per collector kind instead (issue 18)",
     )
     parser.add_argument("--workers", type=int, default=1, help="worker processes (--collector)")
+    parser.add_argument(
+        "--learner",
+        nargs="+",
+        choices=LEARNERS,
+        default=["after"],
+        help="learner code per batch (--collector): before / after issue 18's fourth round",
+    )
+    parser.add_argument(
+        "--push-every", type=int, default=1, help="collector.push_every (--collector)"
+    )
     parser.add_argument("--loop-batches", type=int, default=150, help="timed batches per kind")
     parser.add_argument("--loop-warmup", type=int, default=20, help="untimed batches per kind")
     parser.add_argument(
