@@ -4,6 +4,8 @@ docs: [README.md]
 commands:
   - run: python benchmarks/bench_training.py --collector single multi_async --agvs 1 8 --rounds 2 --out-collectors results/throughput/collectors.md
     writes: [collectors.md]
+  - run: python benchmarks/bench_training.py --collector single multi_async --agvs 1 --rounds 2 --learner before after --out-collectors results/throughput/learner_per_batch.md
+    writes: [learner_per_batch.md]
   - run: python benchmarks/bench_update_variants.py --compile --out results/throughput/update_variants.md
     writes: [update_variants.md]
   - run: python benchmarks/bench_allocator.py --out results/throughput/allocator.md
