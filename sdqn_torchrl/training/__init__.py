@@ -11,16 +11,10 @@ from sdqn_torchrl.training.checkpointing import (
 )
 from sdqn_torchrl.training.collectors import COLLECTORS, make_collector, push_weights
 from sdqn_torchrl.training.distill import bias_free_copy, distill
-from sdqn_torchrl.training.dqn import (
-    ExpertLabeller,
-    agents_to_samples,
-    behaviour_cloning_step,
-    build_qnet,
-    make_qvalue_actor,
-    margin_loss,
-    train_dqn,
-)
+from sdqn_torchrl.training.dqn import build_qnet, make_qvalue_actor, train_dqn
 from sdqn_torchrl.training.env_factory import make_env, observation_channels
+from sdqn_torchrl.training.guided import ExpertLabeller, agents_to_samples
+from sdqn_torchrl.training.imitation import behaviour_cloning_step, margin_loss
 from sdqn_torchrl.training.inference import InferencePolicy
 from sdqn_torchrl.training.policy_gradient import train_policy_gradient
 from sdqn_torchrl.training.precision import resolve_precision

@@ -1,6 +1,7 @@
 """PPO and advantage actor-critic baselines on TorchRL (the paper's "DQN Alternatives").
 
-The whole loop is :func:`train_policy_gradient`, built like :func:`~sdqn_torchrl.training.train_dqn`:
+The whole loop is :func:`train_policy_gradient`, on the same skeleton as
+:func:`~sdqn_torchrl.training.train_dqn` (:class:`~sdqn_torchrl.training.loop.TrainingRun`):
 the same env (``CollisionAllowance`` + ``DistanceShaping`` + ``BinaryMapEncoder``), the same
 binary planes and the paper's network topology for the actor (:class:`PaperActorNet`, logits)
 and the critic (:class:`PaperValueNet`). One actor and one critic are shared by all AGVs.
@@ -17,7 +18,6 @@ phase 3, are dropped, as in DQN) and :class:`~torchrl.objectives.ClipPPOLoss` is
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -27,23 +27,20 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torch.distributions import Categorical
-from torchrl.checkpoint import GlobalRNGState, StopOnSignal
+from torchrl.checkpoint import GlobalRNGState
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, LossModule
 from torchrl.objectives.value import GAE
 
-from sdqn_torchrl._io import atomic_torch_save, atomic_write_json
-from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
 from sdqn_torchrl.streams import stream_seed
-from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint, start_run_checkpointer
-from sdqn_torchrl.training.dqn import _config_dict, _plot_curve, record_evaluation
+from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
-from sdqn_torchrl.training.run_logger import RunLogger
+from sdqn_torchrl.training.loop import TrainingRun, check_batch, config_dict
 
 __all__ = [
     "make_actor_critic",
@@ -244,18 +241,20 @@ def train_policy_gradient(
         >>> summary["frames"], summary["updates"]
         (32, 1)
     """
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
+    algo = cfg.algo
+    run_state: dict[str, Any] = {
+        "frames": 0,
+        "updates": 0,
+        "episodes": 0,
+        "wall_clock": 0.0,
+        "eval_rows": [],
+        "next_eval": 0,
+        "losses": {},
+    }
+    run = TrainingRun(cfg, run_dir, run_state, on_eval)  # the shared skeleton (loop.py)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
-    algo = cfg.algo
-    if algo.frames_per_batch % cfg.env.num_envs:
-        raise ValueError(
-            f"algo.frames_per_batch ({algo.frames_per_batch}) must be a multiple of env.num_envs "
-            f"({cfg.env.num_envs}): each batch holds whole env steps of every warehouse"
-        )
+    check_batch(cfg)
     if algo.name == "ppo" and (algo.ppo_epochs < 1 or algo.minibatch_size < 1):
         raise ValueError(
             f"PPO needs algo.ppo_epochs >= 1 and algo.minibatch_size >= 1, got "
@@ -263,7 +262,6 @@ def train_policy_gradient(
         )
 
     env = make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
-    eval_env = make_eval_env(cfg, device=device)
     layout = env.base_env.layout
     actor, critic = make_actor_critic(cfg, env.full_action_spec_unbatched, layout.shape, device)
     actor_net, value_net = actor.module[0].module, critic.module
@@ -278,15 +276,6 @@ def train_policy_gradient(
     )
     loss_names = ("loss_objective", "loss_critic", "loss_entropy")
 
-    run_state: dict[str, Any] = {
-        "frames": 0,
-        "updates": 0,
-        "episodes": 0,
-        "wall_clock": 0.0,
-        "eval_rows": [],
-        "next_eval": 0,
-        "losses": {},
-    }
     policy_architecture = actor_net.architecture()
     # the algorithm and the critic are part of what a resumed run must match
     architecture = {
@@ -302,30 +291,13 @@ def train_policy_gradient(
         run_state=run_state,
         architecture=architecture,
         rng=GlobalRNGState(),
-        config=_config_dict(cfg),
+        config=config_dict(cfg),
     )
-    checkpointer = start_run_checkpointer(checkpoint, cfg, run_dir, architecture)
-    logger = RunLogger(cfg.logger, run_dir, exp_name=str(cfg.experiment))
+    run.start(checkpoint, architecture, eval_env=make_eval_env(cfg, device=device))
 
     def evaluate() -> dict:
         # the greedy policy: the mode (argmax of the logits) of the Categorical
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            metrics = evaluate_policy(
-                eval_env,
-                actor,
-                seed=eval_env.job_stream[1],
-                max_agent_actions=cfg.eval.max_agent_actions,
-            )
-        row = {
-            "frames": run_state["frames"],
-            "updates": run_state["updates"],
-            "episodes": run_state["episodes"],
-            "wall_clock": round(time.perf_counter() - started, 1),
-            **metrics.summary(),
-        }
-        return record_evaluation(
-            row, run_state, run_dir, actor_net, policy_architecture, logger, on_eval
-        )
+        return run.evaluate(actor, actor_net, policy_architecture)
 
     def update(samples: TensorDict) -> dict[str, float]:
         """PPO: epochs x shuffled minibatches; A2C: one step on the whole batch."""
@@ -354,18 +326,8 @@ def train_policy_gradient(
                 totals[k] = totals.get(k, 0.0) + v
         return {k: v / max(count, 1) for k, v in totals.items()}
 
-    started = time.perf_counter() - run_state["wall_clock"]
-    bar = None
-    if cfg.progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(
-            total=algo.total_frames, initial=run_state["frames"], desc="frames", dynamic_ncols=True
-        )
-
-    with StopOnSignal() as stop:
-        remaining = algo.total_frames - run_state["frames"]
-        if remaining > 0:
+    with run:
+        if algo.total_frames > run_state["frames"]:
             collector = Collector(
                 env,
                 actor,
@@ -386,60 +348,26 @@ def train_policy_gradient(
                 if len(samples):
                     run_state["losses"] = update(samples)
                 collector.update_policy_weights_()
-                run_state["wall_clock"] = time.perf_counter() - started
-                if run_state["frames"] % max(1, cfg.logger.log_every_frames) < frames:
-                    stats = {f"train/{k}": v for k, v in run_state["losses"].items()}
-                    stats.update(
-                        {
-                            "train/reward": float(batch.get(("next", "agents", "reward")).mean()),
-                            "train/collisions_per_step": float(
-                                batch.get(("next", "agents", "collision")).float().mean()
-                            ),
-                            "train/fps": run_state["frames"] / max(run_state["wall_clock"], 1e-6),
-                        }
-                    )
-                    logger.log_scalars(stats, step=run_state["frames"])
-                if bar is not None:
-                    bar.update(frames)
-                    last = run_state["eval_rows"][-1] if run_state["eval_rows"] else {}
-                    bar.set_postfix(
-                        upd=run_state["updates"],
-                        ent=f"{run_state['losses'].get('entropy', float('nan')):.2f}",
-                        cd=f"{last.get('completion_degree', float('nan')):.2f}",
-                    )
-                if run_state["frames"] >= run_state["next_eval"]:
-                    evaluate()
-                    run_state["next_eval"] = run_state["frames"] + cfg.eval.every_frames
-                checkpointer.save(run_state["frames"])
-                if stop.requested or run_state["frames"] >= algo.total_frames:
+                losses = run_state["losses"]
+                postfix = {
+                    "upd": run_state["updates"],
+                    "ent": f"{losses.get('entropy', float('nan')):.2f}",
+                }
+                scalars = {f"train/{k}": v for k, v in losses.items()}
+                if run.end_of_batch(frames, batch, lambda s=scalars: s, postfix, evaluate):
                     break
             collector.shutdown()
-        if not stop.requested and (
-            not run_state["eval_rows"]
-            or run_state["eval_rows"][-1]["frames"] != run_state["frames"]
-        ):
-            evaluate()
-        run_state["wall_clock"] = time.perf_counter() - started
-        checkpointer.save(run_state["frames"], force=True)
-    if bar is not None:
-        bar.close()
-    logger.close()
-    _plot_curve(run_state["eval_rows"], run_dir / "learning_curve.png")
-    atomic_torch_save(
-        {"state_dict": actor_net.state_dict(), "architecture": policy_architecture},
-        run_dir / "policy.pt",
-    )
-    final = dict(run_state["eval_rows"][-1]) if run_state["eval_rows"] else {}
-    final.update(
+        run.finish(evaluate, final_step=run_state["frames"])
+    return run.close(
+        actor_net,
+        policy_architecture,
         {
             "algo": str(algo.name),
             "frames": run_state["frames"],
             "updates": run_state["updates"],
             "wall_clock": round(run_state["wall_clock"], 1),
             **{k: run_state["losses"].get(k, math.nan) for k in loss_names},
-            "interrupted": stop.requested,
-            "run_dir": str(run_dir),
-        }
+            "interrupted": run.stop.requested,
+            "run_dir": str(run.run_dir),
+        },
     )
-    atomic_write_json(run_dir / "summary.json", final)
-    return final

@@ -499,13 +499,13 @@ def _equal(a, b):
 def test_finetuning_a_network_that_finishes_the_validation_jobs_keeps_it_unless_beaten(
     tmp_path, tiny, monkeypatch, scores, kept_initial
 ):
-    from sdqn_torchrl.training import dqn
+    from sdqn_torchrl.training import loop
     from sdqn_torchrl.training.stages import load_qnet, trained_ann_path
 
     start = tmp_path / "start"
     train_dqn(tiny(total_frames=0), start)  # the network to fine-tune
     scripted = _ScriptedScores(scores)
-    monkeypatch.setattr(dqn, "evaluate_policy", scripted)
+    monkeypatch.setattr(loop, "evaluate_policy", scripted)  # the run skeleton's evaluation
     cfg = tiny(init_from=str(start / "policy.pt"), lr=1.0, init_random_frames=0)
     cfg.eval.every_frames = 64
     run = tmp_path / "finetune"
@@ -564,13 +564,13 @@ def test_sync_target_copies_the_online_weights():
 def test_ddqn_after_behaviour_cloning_cannot_end_worse_than_the_hand_over(
     tmp_path, tiny, monkeypatch
 ):
-    from sdqn_torchrl.training import dqn
+    from sdqn_torchrl.training import loop
 
     # BC hands over once every validation job finishes; DDQN fine-tuning then does worse
     scores = [(0.5, float("nan")), (1.0, 3600.0), (1.0, 3900.0), (0.2, float("nan"))]
 
     def run(name, total_frames):
-        monkeypatch.setattr(dqn, "evaluate_policy", _ScriptedScores(scores))
+        monkeypatch.setattr(loop, "evaluate_policy", _ScriptedScores(scores))
         cfg = tiny(guided=True, demo_frames=64, bc_updates=4, bc_updates_per_round=2, lr=1.0)
         cfg.algo.bc_stop_on_finish = True
         cfg.algo.init_random_frames = 0

@@ -10,14 +10,8 @@ from tensordict.nn import TensorDictModuleBase
 from sdqn_torchrl._moves import STAY
 from sdqn_torchrl.envs import RMFSEnv
 from sdqn_torchrl.modules import PaperQNet, ShortestPathPolicy
-from sdqn_torchrl.training.guided import (
-    TEACHERS,
-    ExpertLabeller,
-    SetImitationLoss,
-    SetMarginLoss,
-    make_teacher,
-    margin_loss,
-)
+from sdqn_torchrl.training.guided import TEACHERS, ExpertLabeller, make_teacher
+from sdqn_torchrl.training.imitation import SetImitationLoss, SetMarginLoss, margin_loss
 
 
 class IndexPriorityPlanner(ShortestPathPolicy):
@@ -212,7 +206,7 @@ def test_init_from_warm_starts_the_network(tmp_path, tiny):
 
 
 def test_fleet_mix_gives_each_fleet_size_an_equal_share_of_agent_states(tiny):
-    from sdqn_torchrl.training.guided import fleet_mix_envs, fleet_streams
+    from sdqn_torchrl.training.dagger import fleet_mix_envs, fleet_streams
 
     assert fleet_mix_envs(16, 8, [1, 2, 4, 8]) == [32, 16, 8, 4]
     assert fleet_mix_envs(4, 2, []) == [4]  # no mix: the run's own envs
