@@ -26,6 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from sdqn_torchrl._moves import action_deltas
+from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.envs.layout import WarehouseLayout
 from sdqn_torchrl.modules import ShortestPathPolicy
 
@@ -199,7 +200,7 @@ def agents_to_samples(batch: TensorDictBase, with_expert: bool = False) -> Tenso
     """
     agents = batch.get("agents")
     nxt = batch.get("next").get("agents")
-    keep = agents.get("phase").reshape(-1) != 3  # idle agents carry no task signal
+    keep = agents.get("phase").reshape(-1) != PHASE_IDLE  # idle agents carry no task signal
     out = {
         "observation": agents.get("observation"),
         "action": agents.get("action"),

@@ -37,7 +37,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sdqn_torchrl._io import atomic_savefig, atomic_torch_save, atomic_write, atomic_write_json
 from sdqn_torchrl.evaluation import evaluate_policy
-from sdqn_torchrl.training.checkpointing import start_run_checkpointer
+from sdqn_torchrl.training.resume import start_run_checkpointer
 from sdqn_torchrl.training.run_logger import RunLogger
 
 __all__ = ["TrainingRun", "config_dict", "plot_curve", "record_evaluation", "check_batch"]

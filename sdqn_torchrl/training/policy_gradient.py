@@ -36,6 +36,7 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, LossModule
 from torchrl.objectives.value import GAE
 
+from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
 from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint
@@ -166,9 +167,9 @@ def make_gae(cfg: Any, critic: ValueOperator | None) -> GAE:
     ``("next", "agents", "state_value")``).
 
     Examples:
-        >>> from sdqn_torchrl.config import TrainConfig
+        >>> from sdqn_torchrl.config import PPOConfig, TrainConfig
         >>> from sdqn_torchrl.training import make_env
-        >>> cfg = TrainConfig()
+        >>> cfg = TrainConfig(algo=PPOConfig())
         >>> env = make_env(cfg, batch_size=2, seed=0)
         >>> actor, critic = make_actor_critic(cfg, env.full_action_spec_unbatched, (16, 16))
         >>> batch = env.rollout(4, actor, break_when_any_done=False)  # [2, 4]
@@ -206,7 +207,7 @@ def agent_samples(batch: TensorDictBase) -> TensorDict:
     # the state's own flags of the previous step are no training input: keep the samples lean
     agents = batch.get("agents").exclude("collision", "goal_reached")
     flat = agents.reshape(-1)
-    keep = flat.get("phase").reshape(-1) != 3
+    keep = flat.get("phase").reshape(-1) != PHASE_IDLE
     flat = flat[keep]
     return TensorDict({"agents": flat}, batch_size=flat.batch_size)
 
@@ -233,9 +234,9 @@ def train_policy_gradient(
 
     Examples:
         >>> import tempfile
-        >>> from sdqn_torchrl.config import TrainConfig
-        >>> cfg = TrainConfig(progress=False)
-        >>> cfg.algo.name, cfg.algo.total_frames, cfg.algo.frames_per_batch = "a2c", 32, 32
+        >>> from sdqn_torchrl.config import A2CConfig, TrainConfig
+        >>> algo = A2CConfig(total_frames=32, frames_per_batch=32)
+        >>> cfg = TrainConfig(algo=algo, progress=False)
         >>> cfg.env.num_envs, cfg.eval.jobs, cfg.eval.max_steps = 4, 1, 10
         >>> summary = train_policy_gradient(cfg, tempfile.mkdtemp())
         >>> summary["frames"], summary["updates"]
@@ -272,7 +273,7 @@ def train_policy_gradient(
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(algo.frames_per_batch * cfg.env.num_agvs, device=device),
         sampler=SamplerWithoutReplacement(),
-        batch_size=algo.minibatch_size,
+        batch_size=getattr(algo, "minibatch_size", None),  # A2C's schema has none
     )
     loss_names = ("loss_objective", "loss_critic", "loss_entropy")
 

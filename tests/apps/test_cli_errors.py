@@ -92,7 +92,27 @@ CASES = [
         2,
         r"frames_per_batch \(\d+\) must be a multiple of env.num_envs \(3\)",
     ),
-    ("unknown_algorithm", "train", ["algo.name=sac"], 2, r"algo.name must be one of"),
+    (
+        "unknown_algorithm",
+        "train",
+        ["algo.name=sac"],
+        1,
+        r"Invalid value 'sac', expected one of \[ddqn, dueling_dqn\]",
+    ),
+    (
+        "key_of_another_algorithm",
+        "train",
+        ["algo=ppo", "algo.margin=0.5"],
+        1,
+        r"Key 'margin' not in 'PPOConfig'\s+full_key: algo.margin",
+    ),
+    (
+        "guided_without_its_schema",
+        "train",
+        [*TINY, "algo.guided=true"],
+        2,
+        r"algo.guided=true needs the guided keys: use algo=ddqn_guided \(not algo=ddqn\)",
+    ),
     ("resume_missing", "train", [*TINY, "resume={tmp}/nowhere"], 2, r"resume=.* does not exist"),
     (
         "fresh_start_in_a_used_run_directory",
@@ -136,7 +156,7 @@ CASES = [
         "convert",
         [*STAGE, "encoder.pod_map=true", "source={run}"],
         2,
-        r"does not match this configuration \(in_channels: file 5 vs config 6\)",
+        r"policy_best.pt. holds a different network: in_channels: file 5 vs network 6",
     ),
     (
         "dataset_other_settings",
@@ -279,6 +299,7 @@ def helper(work: Path, jobs: int = 2) -> dict:
     import sdqn_torchrl.apps.rollout  # noqa: F401  (import once, before forking)
     import sdqn_torchrl.apps.stages  # noqa: F401
     import sdqn_torchrl.apps.train  # noqa: F401
+    import sdqn_torchrl.pipeline  # noqa: F401
     import sdqn_torchrl.training.stages  # noqa: F401
 
     os.chdir(work)
