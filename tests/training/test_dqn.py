@@ -499,13 +499,13 @@ def _equal(a, b):
 def test_finetuning_a_network_that_finishes_the_validation_jobs_keeps_it_unless_beaten(
     tmp_path, tiny, monkeypatch, scores, kept_initial
 ):
-    from sdqn_torchrl.training import dqn
+    from sdqn_torchrl.training import loop
     from sdqn_torchrl.training.policy_files import load_qnet, trained_ann_path
 
     start = tmp_path / "start"
     train_dqn(tiny(total_frames=0), start)  # the network to fine-tune
     scripted = _ScriptedScores(scores)
-    monkeypatch.setattr(dqn, "evaluate_policy", scripted)
+    monkeypatch.setattr(loop, "evaluate_policy", scripted)  # the run skeleton's evaluation
     cfg = tiny(init_from=str(start / "policy.pt"), lr=1.0, init_random_frames=0)
     cfg.eval.every_frames = 64
     run = tmp_path / "finetune"
@@ -564,13 +564,13 @@ def test_sync_target_copies_the_online_weights():
 def test_ddqn_after_behaviour_cloning_cannot_end_worse_than_the_hand_over(
     tmp_path, tiny, monkeypatch
 ):
-    from sdqn_torchrl.training import dqn
+    from sdqn_torchrl.training import loop
 
     # BC hands over once every validation job finishes; DDQN fine-tuning then does worse
     scores = [(0.5, float("nan")), (1.0, 3600.0), (1.0, 3900.0), (0.2, float("nan"))]
 
     def run(name, total_frames):
-        monkeypatch.setattr(dqn, "evaluate_policy", _ScriptedScores(scores))
+        monkeypatch.setattr(loop, "evaluate_policy", _ScriptedScores(scores))
         cfg = tiny(guided=True, demo_frames=64, bc_updates=4, bc_updates_per_round=2, lr=1.0)
         cfg.algo.bc_stop_on_finish = True
         cfg.algo.init_random_frames = 0
@@ -586,3 +586,42 @@ def test_ddqn_after_behaviour_cloning_cannot_end_worse_than_the_hand_over(
     assert not _equal(_weights(tuned / "policy.pt"), hand_over)  # fine-tuning did move them
     kept = torch.load(tuned / "policy_best.pt", weights_only=True)["eval"]
     assert kept["updates"] == 0 and kept["action_length"] == 3600.0
+
+
+def test_flat_qvalue_actor_matches_torchrls_qvalue_actor_in_the_loss():
+    """The loss's value network: same outputs, loss, gradients and checkpoint keys as
+    torchrl's ``QValueActor`` (only the dispatch is skipped)."""
+    from torchrl.data import Categorical
+    from torchrl.modules import QValueActor
+
+    from sdqn_torchrl.training.dqn import FlatQValueActor, build_dqn_objective
+
+    torch.manual_seed(0)
+    net = PaperQNet(5, 4)
+    obs = (torch.rand(8, 5, 16, 16) < 0.1).float()
+    td = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.randint(4, (8,)),
+            "next": {
+                "observation": obs.flip(0),
+                "reward": torch.rand(8, 1),
+                "done": torch.zeros(8, 1, dtype=torch.bool),
+                "terminated": torch.zeros(8, 1, dtype=torch.bool),
+            },
+        },
+        [8],
+    )
+    ref = QValueActor(net, in_keys=["observation"], spec=Categorical(4), action_space="categorical")
+    flat = make_qvalue_actor(net, 4, multi_agent=False)
+    assert isinstance(flat, FlatQValueActor)
+    a, b = ref(td.clone()), flat(td.clone())
+    for key in ("action", "action_value", "chosen_action_value"):
+        assert torch.equal(a[key], b[key]), key
+    cfg = TrainConfig()
+    losses = [build_dqn_objective(cfg.algo, actor)[0] for actor in (ref, flat)]
+    assert list(losses[0].state_dict()) == list(losses[1].state_dict())
+    values = [loss(td.clone())["loss"] for loss in losses]
+    assert torch.equal(values[0], values[1])
+    grads = [torch.autograd.grad(v, list(net.parameters())) for v in values]
+    assert all(torch.equal(x, y) for x, y in zip(*grads))
