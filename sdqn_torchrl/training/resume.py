@@ -182,7 +182,7 @@ def start_run_checkpointer(checkpoint, cfg, run_dir: Path, architecture: dict):
             # eval.csv is the restored run's rows: rows evaluated after that checkpoint
             # belong to a trajectory that is being redone (they come back when evaluated
             # again), and must not survive when the resumed run evaluates nothing more
-            from sdqn_torchrl.training.dqn import _write_eval
+            from sdqn_torchrl.training.loop import _write_eval
 
             _write_eval(Path(run_dir), run_state["eval_rows"])
     config = checkpoint.components.get("config", {})

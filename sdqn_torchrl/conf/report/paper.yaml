@@ -27,7 +27,7 @@ cl_runs:
   - {agvs: 1, cl: 40, eval_csv: results/training/paper_1agv/eval.csv, max_frames: 1001088,
      note: "an earlier code version in fp32, seed 0; uninterrupted up to 1.02 M frames"}
   - {agvs: 1, cl: 1, eval_csv: results/paper_cl/paper_1agv_cl1/eval.csv}
-  # 2/4/8 AGVs: both CLs with the same code and 200,704 frames each
+  # 2 AGVs: both CLs with the same code and 1,000,064 frames each; 4/8 AGVs: 200,704 each
   - {agvs: 2, cl: 40, eval_csv: results/paper_cl/paper_2agv_cl40/eval.csv}
   - {agvs: 2, cl: 1, eval_csv: results/paper_cl/paper_2agv_cl1/eval.csv}
   - {agvs: 4, cl: 40, eval_csv: results/paper_cl/paper_4agv_cl40/eval.csv}
