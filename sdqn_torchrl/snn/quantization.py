@@ -5,15 +5,18 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from sdqn_torchrl.snn.conversion import ann_layers
+
 __all__ = ["spike_count_logits"]
 
 
-def _floor_ste(value: torch.Tensor, timesteps: int, single_spike: bool) -> torch.Tensor:
-    """``floor(T x) / T`` (at most ``T`` spikes: ``single_spike``) forward, identity backward."""
-    counts = torch.floor(value * timesteps)
+def _spike_rates(value: torch.Tensor, timesteps: int, single_spike: bool) -> torch.Tensor:
+    """``floor(T relu(x)) / T``: an IF neuron's rate for a constant input (at most one spike per
+    step with ``single_spike``). No gradient: callers add it straight-through."""
+    counts = torch.floor(torch.relu(value) * timesteps)
     if single_spike:
         counts = counts.clamp(max=timesteps)
-    return value + (counts / timesteps - value).detach()
+    return counts / timesteps
 
 
 def spike_count_logits(
@@ -45,14 +48,13 @@ def spike_count_logits(
         (torch.Size([2, 5]), True)
     """
     single = spike_mode == "single"
-    layers = [m for m in net.modules() if not list(m.children())]
     h = x * first_layer_scale
-    for layer in layers:
+    for layer in ann_layers(net):  # the layer walk of the conversion itself
         if isinstance(layer, nn.ReLU):
-            h = _floor_ste(torch.relu(h), timesteps, single)
+            r = torch.relu(h)
+            h = r + (_spike_rates(r, timesteps, single) - r).detach()  # the ReLU's gradient
         else:
             h = layer(h)
     # the spiking readout: an IF layer after the last weight layer; its gradient passes
     # everywhere (a ReLU's would stop at the negative outputs the teacher's action must raise)
-    clipped = torch.relu(h)
-    return (h + (_floor_ste(clipped, timesteps, single) - h).detach()) * timesteps
+    return (h + (_spike_rates(h, timesteps, single) - h).detach()) * timesteps

@@ -138,6 +138,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
         from sdqn_torchrl.training.precision import resolve_precision
 
         precision = resolve_precision(getattr(cfg.distill, "precision", "fp32"), cfg.device)
+        quantize = _distill_quantize(cfg)
         student, report = distill(
             teacher,
             train["observation"],
@@ -152,7 +153,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
             seed=cfg.seed,
             device=cfg.device,
             precision=precision,
-            quantize=_distill_quantize(cfg),
+            quantize=quantize,
             progress=cfg.progress,
         )
         stages.append(
@@ -164,7 +165,7 @@ def stage_distill(cfg: Any, run_dir: Path) -> dict:
                 "lr_schedule": cfg.distill.lr_schedule,
                 "batch_size": int(cfg.distill.batch_size),
                 "precision": precision,
-                "quantized": _distill_quantize(cfg),
+                "quantized": quantize,
                 "holdout_by": holdout_by,
                 "kept_epoch": int(report["best_epoch"]),
                 "changed_weights": bool(report["best_epoch"] > 0),
