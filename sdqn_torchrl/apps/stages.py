@@ -196,8 +196,9 @@ def run_pipeline(cfg: DictConfig, run_dir: Path, log=_print_now) -> str:
     """
     from sdqn_torchrl import pipeline
     from sdqn_torchrl.apps.train import run_training
-    from sdqn_torchrl.training import stages
+    from sdqn_torchrl.training import check_precision_config, stages
 
+    check_precision_config(cfg)  # a precision this CPU cannot run fails now, not mid-pipeline
     started = time.perf_counter()
     plan = []
     if not (run_dir / "policy.pt").exists():

@@ -27,8 +27,10 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     ``algo.guided=true`` outside ``algo=ddqn_guided``.
     """
     from sdqn_torchrl.config import check_algo
+    from sdqn_torchrl.training.precision import check_precision_config
 
     check_algo(cfg.algo)
+    check_precision_config(cfg)  # before any collector worker starts
     if cfg.algo.name in ("ddqn", "dueling_dqn"):
         from sdqn_torchrl.training import train_dqn
 

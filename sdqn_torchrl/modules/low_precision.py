@@ -9,11 +9,28 @@ precision is ``"bf16"``.
 
 from __future__ import annotations
 
+import functools
+import os
+from pathlib import Path
+
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["SMALL_MAP_PIXELS", "run_low_precision"]
+__all__ = [
+    "BF16_OVERRIDE_ENV",
+    "SMALL_MAP_PIXELS",
+    "bf16_conv_supported",
+    "bf16_unsupported_reason",
+    "run_low_precision",
+]
+
+#: Environment variable that overrides the bf16 probe: ``"1"`` (supported) or ``"0"`` (not).
+#: Tests set it to simulate a CPU of the other kind; child processes inherit it.
+BF16_OVERRIDE_ENV = "SDQN_BF16_CONV"
+
+# oneDNN's bf16 convolution needs one of these feature sets (its own error message names them)
+_ONEDNN_BF16_FEATURE_SETS = (("avx_ne_convert",), ("avx512bw", "avx512vl", "avx512dq"))
 
 
 def _fused_conv_relu_op():
@@ -32,6 +49,80 @@ def _fused_conv_relu_op():
 
 
 _FUSED = _fused_conv_relu_op()
+
+
+def _cpu_flags(path: str | Path = "/proc/cpuinfo") -> frozenset[str] | None:
+    """The ``flags`` of the first CPU in ``/proc/cpuinfo``; ``None`` where the file is absent."""
+    try:
+        text = Path(path).read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.split(":", 1)[1].split())
+    return None
+
+
+@functools.cache
+def _probe_bf16_conv() -> str | None:
+    """Run one tiny bf16 conv + ReLU forward and backward the way the grid nets do.
+
+    Returns ``None`` when it works, else oneDNN's error message. A probe call, not a flag
+    check: which kernels exist depends on the torch build as well as on the CPU.
+    """
+    with torch.random.fork_rng(devices=[]):  # the probe leaves the global RNG as it was
+        layers = nn.Sequential(nn.Conv2d(2, 4, 3, padding=1), nn.ReLU(), nn.Conv2d(4, 2, 1))
+    x = torch.ones(2, 2, 4, 4, dtype=torch.bfloat16).contiguous(memory_format=torch.channels_last)
+    try:
+        out = run_low_precision(layers, x, torch.bfloat16)
+        out.float().sum().backward()
+        with torch.inference_mode():
+            run_low_precision(layers, x, torch.bfloat16)
+    except RuntimeError as err:
+        return str(err).strip().splitlines()[0]
+    return None
+
+
+def bf16_conv_supported() -> bool:
+    """Whether this CPU (and torch build) can run the grid nets' bf16 convolutions.
+
+    oneDNN's bf16 convolution needs ``avx_ne_convert`` or ``avx512bw`` + ``avx512vl`` +
+    ``avx512dq``; on an AVX2-only CPU every bf16 convolution raises deep inside oneDNN. The
+    answer comes from one tiny forward + backward pass (cached for the process); the
+    environment variable :data:`BF16_OVERRIDE_ENV` (``"0"`` / ``"1"``) overrides it.
+
+    Examples:
+        >>> isinstance(bf16_conv_supported(), bool)
+        True
+    """
+    override = os.environ.get(BF16_OVERRIDE_ENV)
+    if override is not None:
+        if override not in ("0", "1"):
+            raise ValueError(f"{BF16_OVERRIDE_ENV} must be '0' or '1', got {override!r}")
+        return override == "1"
+    return _probe_bf16_conv() is None
+
+
+def bf16_unsupported_reason() -> str:
+    """Why bf16 cannot run here, in one line naming the missing CPU features and the fix.
+
+    Examples:
+        >>> isinstance(bf16_unsupported_reason(), str)
+        True
+    """
+    flags = _cpu_flags()
+    if flags is None:
+        missing = "oneDNN's bf16 convolution (avx_ne_convert, or avx512bw + avx512vl + avx512dq)"
+    else:
+        options = [
+            " + ".join(f for f in features if f not in flags)
+            for features in _ONEDNN_BF16_FEATURE_SETS
+        ]
+        missing = " or ".join(o for o in options if o) or "a bf16 convolution kernel"
+    return (
+        f"precision=bf16 needs a CPU with bf16 convolutions, and this one lacks {missing}; "
+        "use precision=fp32 or precision=auto (auto picks fp32 here)"
+    )
 
 
 def _conv_relu_nograd(x: torch.Tensor, conv: nn.Conv2d, weight, bias) -> torch.Tensor:

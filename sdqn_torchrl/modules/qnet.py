@@ -7,7 +7,11 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from sdqn_torchrl.modules.low_precision import run_low_precision
+from sdqn_torchrl.modules.low_precision import (
+    bf16_conv_supported,
+    bf16_unsupported_reason,
+    run_low_precision,
+)
 
 __all__ = [
     "PaperQNet",
@@ -150,11 +154,14 @@ class _GridNet(nn.Module):
         each convolution with its ReLU on CPU). Weights stay fp32 and the output is always fp32, so
         losses, TD targets and priorities built on it are fp32. ``"auto"`` is resolved by
         :func:`sdqn_torchrl.training.precision.resolve_precision`. A new network is fp32; a
-        state dict carries no precision.
+        state dict carries no precision. ``"bf16"`` on a CPU without bf16 convolutions
+        (:func:`~sdqn_torchrl.modules.low_precision.bf16_conv_supported`) is refused here, with
+        the missing CPU features in the message, instead of failing inside oneDNN later.
 
         Examples:
             >>> import torch
-            >>> net = PaperQNet(5, 5).set_precision("bf16")
+            >>> from sdqn_torchrl.training.precision import resolve_precision
+            >>> net = PaperQNet(5, 5).set_precision(resolve_precision("auto"))  # bf16 if fast
             >>> net(torch.zeros(2, 5, 16, 16, dtype=torch.bool)).dtype
             torch.float32
         """
@@ -163,6 +170,10 @@ class _GridNet(nn.Module):
                 f"precision must be 'fp32' or 'bf16' (resolve 'auto' with "
                 f"sdqn_torchrl.training.precision.resolve_precision), got {precision!r}"
             )
+        param = next(self.parameters(), None)
+        on_cpu = param is None or param.device.type == "cpu"
+        if precision == "bf16" and on_cpu and not bf16_conv_supported():
+            raise ValueError(bf16_unsupported_reason())
         self._autocast_dtype = torch.bfloat16 if precision == "bf16" else None
         return self
 

@@ -13,7 +13,7 @@ from sdqn_torchrl.training.imitation import behaviour_cloning_step, margin_loss
 from sdqn_torchrl.training.inference import InferencePolicy
 from sdqn_torchrl.training.policy_files import load_policy_weights, load_qnet, trained_policy_file
 from sdqn_torchrl.training.policy_gradient import train_policy_gradient
-from sdqn_torchrl.training.precision import resolve_precision
+from sdqn_torchrl.training.precision import check_precision_config, resolve_precision
 from sdqn_torchrl.training.resume import check_architecture
 
 __all__ = [
@@ -37,6 +37,7 @@ __all__ = [
     "margin_loss",
     "observation_channels",
     "push_weights",
+    "check_precision_config",
     "resolve_precision",
     "resolve_resume",
     "train_dqn",

@@ -12,6 +12,7 @@ from sdqn_torchrl import pipeline
 from sdqn_torchrl._io import file_sha256
 from sdqn_torchrl.apps._hydra import CONFIG_PATH
 from sdqn_torchrl.apps.stages import run_pipeline
+from sdqn_torchrl.modules.low_precision import bf16_conv_supported
 from sdqn_torchrl.training import stages
 from sdqn_torchrl.training.distill import holdout_split
 from sdqn_torchrl.training.policy_files import load_qnet
@@ -270,7 +271,9 @@ def test_quantized_distillation_is_recorded_with_the_snn_settings(pipeline_run):
     want = {"timesteps": 4, "first_layer_scale": 7.0, "spike_mode": "multi"}
     assert report["config"]["quantize"] == want
     assert report["lineage"]["stages"][0]["quantized"] == want
-    with pytest.raises(ValueError, match="precision='fp32'"):
+    # a CPU without bf16 convolutions refuses bf16 itself first (tests/training/test_precision.py)
+    match = "precision='fp32'" if bf16_conv_supported() else "precision=fp32 or precision=auto"
+    with pytest.raises(ValueError, match=match):
         stages.stage_distill(_cfg([*over, "distill.precision=bf16"]), run_dir)
 
 

@@ -137,6 +137,7 @@ def test_dueling_shapes_and_aggregation():
     assert DuelingQNet(5, 5, bias=False)(x).shape == (6, 5)
 
 
+@pytest.mark.bf16
 @pytest.mark.parametrize("cls", [PaperQNet, DuelingQNet])
 def test_bf16_precision_keeps_fp32_weights_outputs_and_grads(cls):
     torch.manual_seed(0)
@@ -165,6 +166,17 @@ def test_set_precision_refuses_unresolved_or_unknown_values():
         PaperQNet(5, 5).set_precision("fp16")
 
 
+def test_set_precision_bf16_on_a_cpu_without_bf16_convolutions_is_a_clear_error(monkeypatch):
+    from sdqn_torchrl.modules.low_precision import BF16_OVERRIDE_ENV
+
+    monkeypatch.setenv(BF16_OVERRIDE_ENV, "0")  # what the probe answers on an AVX2-only CPU
+    net = PaperQNet(5, 5)
+    with pytest.raises(ValueError, match="precision=fp32 or precision=auto"):
+        net.set_precision("bf16")
+    assert net.precision == "fp32"  # left as it was
+
+
+@pytest.mark.bf16
 def test_bool_planes_are_converted_once_into_the_compute_layout():
     net = PaperQNet(5, 5).channels_last_().set_precision("bf16")
     flat, lead = net._flatten_input(torch.zeros(3, 2, 5, 16, 16, dtype=torch.bool))
@@ -174,6 +186,7 @@ def test_bool_planes_are_converted_once_into_the_compute_layout():
     assert plain.dtype == torch.float32 and plain.is_contiguous()
 
 
+@pytest.mark.bf16
 @pytest.mark.parametrize("cls", [PaperQNet, DuelingQNet])
 @pytest.mark.parametrize("channels_last", [True, False])
 def test_bf16_forward_and_grads_match_torch_autocast(cls, channels_last):
@@ -206,6 +219,7 @@ def test_bf16_forward_and_grads_match_torch_autocast(cls, channels_last):
         assert torch.allclose(net(x), q.detach(), atol=1e-6)
 
 
+@pytest.mark.bf16
 def test_bf16_path_without_the_fused_op_gives_the_same_network(monkeypatch):
     import sdqn_torchrl.modules.low_precision as low_precision
 

@@ -36,10 +36,10 @@ def _free_port() -> int:
     raise RuntimeError("no free pair of loopback ports")
 
 
-def _policy(cfg, env, *extra):
+def _policy(cfg, env, *extra, precision="fp32"):
     net = build_qnet(cfg, observation_channels(cfg), cfg.env.num_actions, (16, 16))
     # contiguous weights: gloo sends only contiguous tensors (train_dqn does the same)
-    net.channels_last_(weights=False).set_precision("bf16")
+    net.channels_last_(weights=False).set_precision(precision)
     egreedy = EGreedyModule(
         env.full_action_spec_unbatched, eps_init=1.0, eps_end=1.0, action_key=("agents", "action")
     )
@@ -95,15 +95,23 @@ def test_distributed_collector_over_loopback_uses_both_workers_and_pushes_weight
         collector.shutdown()
 
 
-@pytest.mark.parametrize("kind", ["multi_sync", "multi_async"])
-def test_multiprocess_collectors_follow_the_learners_weights_and_epsilon(kind, tiny):
+@pytest.mark.parametrize(
+    "kind, precision",
+    [
+        ("multi_sync", "fp32"),
+        ("multi_async", "fp32"),
+        # the workers run the network at the precision the learner resolved
+        pytest.param("multi_async", "bf16", marks=pytest.mark.bf16),
+    ],
+)
+def test_multiprocess_collectors_follow_the_learners_weights_and_epsilon(kind, precision, tiny):
     cfg = tiny()
     cfg.env.num_envs, cfg.algo.frames_per_batch = 2, 16
     cfg.collector.name, cfg.collector.num_workers = kind, 2 if kind == "multi_sync" else 1
     env = make_env(cfg, 2, seed=0)
     # guided training: the planner's labeller is part of the policy, so it runs in the workers
     labeller = ExpertLabeller(env.base_env.layout)
-    net, egreedy, policy = _policy(cfg, env, labeller)
+    net, egreedy, policy = _policy(cfg, env, labeller, precision=precision)
     collector = make_collector(cfg, policy, seed=5)
     try:
         it = iter(collector)

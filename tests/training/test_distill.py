@@ -180,6 +180,7 @@ def test_each_epoch_is_logged(caplog):
     assert "held-out agreement" in lines[0]
 
 
+@pytest.mark.bf16
 def test_bf16_precision_trains_and_keeps_fp32_weights():
     # bf16 autocast is the fast path on AMX CPUs; the student it returns is an fp32 network
     # (the conversion runs in fp32) and it still learns the teacher's labels

@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 
+from sdqn_torchrl.apps._hydra import is_user_error
+from sdqn_torchrl.apps.train import run_training
 from sdqn_torchrl.config import TrainConfig
+from sdqn_torchrl.modules import low_precision
+from sdqn_torchrl.modules.low_precision import BF16_OVERRIDE_ENV, _cpu_flags
 from sdqn_torchrl.training import precision as precision_mod
 from sdqn_torchrl.training.dqn import (
     build_dqn_objective,
@@ -15,10 +20,15 @@ from sdqn_torchrl.training.dqn import (
     dqn_update,
     make_qvalue_actor,
 )
-from sdqn_torchrl.training.precision import _cpuinfo_flags, precision_dtype, resolve_precision
+from sdqn_torchrl.training.precision import (
+    check_precision_config,
+    precision_dtype,
+    resolve_precision,
+)
 
 
-def test_explicit_precisions_are_kept_and_bad_ones_refused():
+def test_explicit_precisions_are_kept_and_bad_ones_refused(monkeypatch):
+    monkeypatch.setenv(BF16_OVERRIDE_ENV, "1")  # a CPU with bf16 convolutions
     assert resolve_precision("fp32", "cpu") == "fp32"
     assert resolve_precision("bf16", "cpu") == "bf16"
     with pytest.raises(ValueError, match="auto, fp32, bf16"):
@@ -28,19 +38,77 @@ def test_explicit_precisions_are_kept_and_bad_ones_refused():
         precision_dtype("auto")
 
 
-@pytest.mark.parametrize("fast, expected", [(True, "bf16"), (False, "fp32")])
-def test_auto_follows_the_cpu_flags(monkeypatch, fast, expected):
+@pytest.mark.parametrize(
+    "fast, convolutions, expected",
+    [(True, "1", "bf16"), (False, "1", "fp32"), (True, "0", "fp32"), (False, "0", "fp32")],
+)
+def test_auto_follows_the_cpu_flags_and_the_probe(monkeypatch, fast, convolutions, expected):
     monkeypatch.setattr(precision_mod, "cpu_has_fast_bf16", lambda: fast)
+    monkeypatch.setenv(BF16_OVERRIDE_ENV, convolutions)
     assert resolve_precision("auto", "cpu") == expected
+
+
+def test_auto_says_once_in_the_log_that_it_picked_fp32(monkeypatch, caplog):
+    monkeypatch.setattr(precision_mod, "cpu_has_fast_bf16", lambda: False)
+    precision_mod._log_auto_fp32.cache_clear()
+    with caplog.at_level("INFO", logger=precision_mod.__name__):
+        for _ in range(3):
+            assert resolve_precision("auto", "cpu") == "fp32"
+    lines = [r.getMessage() for r in caplog.records if r.name == precision_mod.__name__]
+    assert lines == [
+        "precision=auto -> fp32 (this CPU has no AMX / AVX-512-BF16: bf16 would be emulated)"
+    ]
+
+
+def test_bf16_on_a_cpu_without_bf16_convolutions_fails_at_config_time(monkeypatch, tmp_path, tiny):
+    # simulate the probe's answer on an AVX2-only CPU (no avx_ne_convert, no AVX-512 BW/VL/DQ)
+    monkeypatch.setenv(BF16_OVERRIDE_ENV, "0")
+    monkeypatch.setattr(low_precision, "_cpu_flags", lambda: frozenset({"fma", "avx", "avx2"}))
+    with pytest.raises(ValueError) as err:
+        resolve_precision("bf16", "cpu")
+    message = str(err.value)
+    assert "\n" not in message
+    assert "avx_ne_convert or avx512bw + avx512vl + avx512dq" in message
+    assert "precision=fp32 or precision=auto" in message
+    cfg = tiny()
+    cfg.precision = "bf16"
+    with pytest.raises(ValueError, match="precision=fp32 or precision=auto") as err:
+        run_training(OmegaConf.structured(cfg), tmp_path)
+    # the apps print it as one line and exit 2, no traceback (apps/_hydra.py)
+    assert is_user_error(err.value)
+    assert not (tmp_path / "checkpoints").exists()  # nothing started
+    cfg.precision = "auto"
+    assert check_precision_config(cfg)["precision"] == "fp32"
+
+
+def test_the_probe_override_must_be_zero_or_one(monkeypatch):
+    monkeypatch.setenv(BF16_OVERRIDE_ENV, "yes")
+    with pytest.raises(ValueError, match="'0' or '1'"):
+        low_precision.bf16_conv_supported()
+
+
+def test_the_probe_answers_and_leaves_the_global_rng_alone(monkeypatch):
+    monkeypatch.delenv(BF16_OVERRIDE_ENV, raising=False)
+    low_precision._probe_bf16_conv.cache_clear()
+    torch.manual_seed(3)
+    expected = torch.rand(2)
+    torch.manual_seed(3)
+    answer = low_precision.bf16_conv_supported()
+    assert torch.equal(torch.rand(2), expected)
+    error = low_precision._probe_bf16_conv()
+    assert answer == (error is None)
+    if error is not None:  # oneDNN's own words, e.g. on an AVX2-only CPU
+        assert "bf16" in error
 
 
 def test_cpuinfo_flags_are_parsed(tmp_path):
     info = tmp_path / "cpuinfo"
     info.write_text("processor\t: 0\nflags\t\t: fpu avx512f amx_bf16 amx_tile\nbugs\t: x\n")
-    assert {"amx_bf16", "avx512f"} <= _cpuinfo_flags(info)
-    assert _cpuinfo_flags(tmp_path / "missing") is None
+    assert {"amx_bf16", "avx512f"} <= _cpu_flags(info)
+    assert _cpu_flags(tmp_path / "missing") is None
 
 
+@pytest.mark.bf16
 def test_bf16_dqn_update_keeps_master_weights_optimizer_and_priorities_fp32():
     torch.manual_seed(0)
     cfg = TrainConfig()
@@ -67,7 +135,7 @@ def test_bf16_dqn_update_keeps_master_weights_optimizer_and_priorities_fp32():
         assert sampler._sum_tree[index] == pytest.approx(expected, rel=1e-5)
 
 
-@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+@pytest.mark.parametrize("precision", [pytest.param("bf16", marks=pytest.mark.bf16), "fp32"])
 def test_train_dqn_records_the_resolved_precision(tmp_path, tiny, precision):
     import json
 
@@ -142,6 +210,7 @@ def _update_pair(cfg):
     return setups
 
 
+@pytest.mark.bf16
 def test_bf16_update_computes_the_fp32_loss_and_td_errors_and_still_trains():
     cfg = TrainConfig()
     cfg.algo.prioritized = False  # the same uniform sample for both paths
