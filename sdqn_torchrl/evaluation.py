@@ -6,6 +6,7 @@ conversion: it only needs a TorchRL env whose root keys are the RMFS job keys an
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import asdict, dataclass, field
 
@@ -17,7 +18,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from sdqn_torchrl._phases import PHASE_IDLE
 
-__all__ = ["JobMetrics", "evaluate_policy"]
+__all__ = ["JobMetrics", "evaluate_policy", "intra_op_threads"]
 
 _MIX = 0x9E3779B97F4A7C15 - (1 << 64)  # 64-bit golden-ratio multiplier, as a signed int64
 
@@ -120,6 +121,7 @@ def evaluate_policy(
     seed: int | None = None,
     progress: bool = False,
     max_agent_actions: int | None = None,
+    threads: int | None = None,
 ) -> JobMetrics:
     """Run ``policy`` on one fresh job per environment of ``env`` until every job ends.
 
@@ -151,6 +153,11 @@ def evaluate_policy(
         progress: show a tqdm bar.
         max_agent_actions: cap on the summed actions of busy AGVs per job (``None``: no cap;
             the training configs' ``eval.max_agent_actions`` defaults to 18,000).
+        threads: torch's intra-op threads while the jobs run, restored afterwards (``None``:
+            leave them). An evaluation runs the network on a few warehouses per step: one
+            thread is about as fast as two on an idle machine, and two collapse when another
+            process keeps a core busy (each small kernel waits for its descheduled OpenMP
+            worker), so the training configs pass ``eval.threads`` (default 1).
 
     Returns:
         :class:`JobMetrics`.
@@ -168,7 +175,6 @@ def evaluate_policy(
     layout = base.layout
     height, width = layout.shape
     cells = height * width
-    num_pods = layout.num_pods
     max_steps = int(max_steps if max_steps is not None else base.max_steps)
     stall_steps = int(stall_steps if stall_steps is not None else 20 * cells)
     if max_agent_actions is not None and max_agent_actions < 1:
@@ -179,6 +185,46 @@ def evaluate_policy(
     window = 5 * cells + 1  # one AGV has at most 5 * cells (position, last position) states
     detect_cycles = detect_cycles and not _has_stateful_shield(env)
 
+    with intra_op_threads(threads):
+        return _run_jobs(
+            env, policy, base, layout, max_steps, stall_steps, window, detect_cycles, seed, progress,
+            max_agent_actions,
+        )  # fmt: skip
+
+
+@contextlib.contextmanager
+def intra_op_threads(threads: int | None):
+    """``torch.set_num_threads(threads)`` inside the block, the previous value after it.
+
+    Examples:
+        >>> import torch
+        >>> before = torch.get_num_threads()
+        >>> with intra_op_threads(1):
+        ...     torch.get_num_threads()
+        1
+        >>> torch.get_num_threads() == before
+        True
+    """
+    if threads is None:
+        yield
+        return
+    if int(threads) < 1:
+        raise ValueError(f"threads must be a positive number of threads or None, got {threads}")
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run_jobs(
+    env, policy, base, layout, max_steps, stall_steps, window, detect_cycles, seed, progress,
+    max_agent_actions,
+) -> JobMetrics:  # fmt: skip
+    height, width = layout.shape
+    cells = height * width
+    num_pods = layout.num_pods
     if seed is not None:
         env.set_seed(seed)
     td = env.reset()

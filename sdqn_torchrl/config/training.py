@@ -42,6 +42,10 @@ class EvalConfig:
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
     # distance order and top priority (null: off)
     pibt_age_fallback: int | None = None
+    # torch intra-op threads of every evaluation rollout (a few warehouses per step: one thread
+    # is as fast as two on an idle machine and does not stall when another process shares the
+    # cores); null: the run's `threads`
+    threads: int | None = 1
     output_suffix: str = ""  # sdqn-eval writes evaluation<suffix>.json / shields<suffix>.json, .md
 
 

@@ -53,6 +53,7 @@ def stage_evaluate(cfg: Any, run_dir: Path, which: tuple[str, ...] = ("ann", "sn
             seed=seed,
             progress=cfg.progress,
             max_agent_actions=cfg.eval.max_agent_actions,
+            threads=cfg.eval.threads,
         )
         results[name] = {
             "job_stream": {"stream": "test", "test_seed": int(cfg.eval.test_seed), "jobs": jobs},
@@ -133,6 +134,7 @@ def stage_evaluate_shields(
                 seed=seed,
                 progress=cfg.progress,
                 max_agent_actions=cfg.eval.max_agent_actions,
+                threads=cfg.eval.threads,
                 detect_cycles=name != "pibt",  # the planner keeps priorities: not a function
             )
             summary = metrics.summary()

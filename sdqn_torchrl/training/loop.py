@@ -156,6 +156,7 @@ class TrainingRun:
                 actor,
                 seed=self.eval_env.job_stream[1],
                 max_agent_actions=cfg.eval.max_agent_actions,
+                threads=cfg.eval.threads,
             )
         row = {
             "frames": state["frames"],
