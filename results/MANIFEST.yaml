@@ -3,7 +3,6 @@
 # Archived files (kill_loop_attempt1.log) are recorded in ARCHIVE.json; soak/ holds the earlier soak runs' own outputs.
 docs:
   - HISTORY.md      # pre-protocol tables moved out of the README, with the commits that held removed files
-  - quickstart.md   # the measured quickstart run (its files: quickstart/, archived)
 scripts:
   - fleet_stages.sh
   - fleet_stages_short.sh
@@ -14,6 +13,9 @@ scripts:
   - algo_compare_runs.sh
   - run_budget.sh     # sourced by the two run scripts above
 commands:
+  - run: python benchmarks/quickstart_time.py --seeds 0 1 2 --out results/quickstart.md
+    writes: [quickstart.md]
+    note: the README's main job timed over three seeds on an idle machine; quickstart/ holds an earlier run's archived artefacts
   - run: nice -n 15 python benchmarks/soak.py --agent-steps 1e7 --train-minutes 30 --sample-seconds 15 --policies random random+filter shortest_path+filter pibt+filter --train-args experiment=paper_1agv logger=none algo.buffer_size=5000 --out results/soak.md
     writes: [soak.md, soak.rss.csv]
     note: run from the reliability2 worktree (its absolute --out path is on the file's first line), 2026-12-15
