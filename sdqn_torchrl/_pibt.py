@@ -19,7 +19,14 @@ Two RMFS rules make it complete on our warehouses (NOTES section 7):
 
 Candidate order per agent: an external preference (e.g. a Q-network's action values, the
 CS-PIBT shield of Veerapaneni et al., ICAPS 2024), then distance-to-go, then a seeded random tie
-break. Without a preference this is the planner's distance order. Idle agents (no task left)
+break. Without a preference this is the planner's distance order.
+
+**Minimal intervention** (``minimal=True``, the shield's default): per env, the joint proposal
+(each agent's first legal candidate) is executed unchanged when it is collision-free under the
+env's conflict rule and keeps rule (b); otherwise the agents whose proposal holds keep it and
+PIBT plans the others around them. Agents in fallback (``top``: stalled, or past an age limit)
+order by distance first; an env with such an agent and an unsafe proposal is planned whole, so
+PIBT's progress argument applies to them. Idle agents (no task left)
 prefer to stay, have the lowest priority and are pushed out of the way when needed. The result
 respects :class:`~sdqn_torchrl.envs.RMFSEnv`'s conflict rule exactly (no two agents into one
 cell, no swaps, following into a vacated cell only when its occupant moves), so it never collides.
@@ -59,6 +66,17 @@ def _uniform(rng, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _legal(v, tgt, load, t, passable, distance):  # pragma: no cover - compiled
+    """May an AGV (``load`` 0/1, target cell ``tgt`` of row ``t``) step into ``v``: the env's
+    static rules (walls, loaded AGVs on aisles, the own target) and rule (a) (no stranding)."""
+    if v == tgt:
+        return True
+    if not passable[load, v]:
+        return False
+    return not (load == 1 and t >= 0 and distance[1, t, v] >= _INF)
+
+
+@numba.njit(cache=True)
 def pibt_step(
     cell,
     target,
@@ -75,6 +93,10 @@ def pibt_step(
     zone,
     num_zones,
     offsets,
+    minimal=False,
+    proposal=None,
+    planned=None,
+    proposal_zones=True,
 ):  # pragma: no cover - compiled
     """One PIBT step for ``N`` envs of ``A`` agents; returns the actions int64 ``[N, A]``.
 
@@ -87,6 +109,18 @@ def pibt_step(
         use_preference: bool ``[N, A]``: order by the preference, then distance; else distance.
         rng: uint64 ``[N]`` random streams (advanced in place: 5 draws per agent per step).
         passable, target_index, distance, zone, num_zones, offsets: :class:`PIBTTables`.
+        minimal: minimal intervention (the shield): per env, the joint proposal (each agent's
+            first legal candidate) is executed unchanged when it is collision-free under the
+            env's rule and keeps rule (b); otherwise the agents whose proposal holds are kept
+            (unless a ``top`` agent is in the env) and PIBT plans the others around them.
+            ``top`` agents then order by distance first and by the preference among moves of
+            equal distance.
+        proposal: int64 ``[N, A]``, filled with each agent's first legal candidate by the
+            preference (idle agents included; ``top`` agents' preference, not their distance
+            order), or ``None``.
+        planned: bool ``[N]``, filled with whether PIBT planned (part of) the env, or ``None``.
+        proposal_zones: with ``minimal``, a proposal must keep rule (b) to be executed
+            unchanged; ``False``: only PIBT's own moves keep it.
     """
     n_envs, n_agents = cell.shape
     size = passable.shape[1]
@@ -107,6 +141,10 @@ def pibt_step(
     score = np.empty(5, dtype=np.float64)
     second = np.empty(5, dtype=np.float64)
     tie = np.empty(5, dtype=np.float64)
+    prop = np.empty(n_agents, dtype=np.int64)  # executed-unchanged candidate (top: distance)
+    want = np.empty(n_agents, dtype=np.int64)  # its cell
+    moving = np.empty(n_agents, dtype=np.bool_)
+    fixed = np.empty(n_agents, dtype=np.bool_)
     for n in range(n_envs):
         # ---- per-agent candidate orders and priorities
         for i in range(n_agents):
@@ -125,6 +163,11 @@ def pibt_step(
                 if idle[n, i] or t < 0:
                     score[a] = 1.0 if a == STAY else 0.0
                     second[a] = 0.0
+                elif minimal and top[n, i]:
+                    # distance first (the progress guarantee only needs a shortest-path move),
+                    # the policy's choice among moves of equal distance
+                    score[a] = -float(distance[load, t, v])
+                    second[a] = preference[n, i, a]
                 else:
                     score[a] = preference[n, i, a] if use_preference[n, i] else 0.0
                     second[a] = -float(distance[load, t, v])
@@ -161,6 +204,121 @@ def pibt_step(
             while b > 0 and key[agents[b]] > key[agents[b - 1]]:
                 agents[b], agents[b - 1] = agents[b - 1], agents[b]
                 b -= 1
+        if minimal or proposal is not None:
+            # ---- the proposals: each agent's first legal candidate (the env's static rules
+            # and rule (a); occupancy is left to the conflict check)
+            has_top = False
+            for i in range(n_agents):
+                c, tgt = cell[n, i], target[n, i]
+                ld = 1 if loaded[n, i] else 0
+                t = target_index[tgt]
+                if idle[n, i] or t < 0:
+                    # idle: the preference itself, stay first among equals (PIBT would stay)
+                    best_a = STAY
+                    best_v = preference[n, i, STAY] if use_preference[n, i] else 0.0
+                    for a in range(4):
+                        p = preference[n, i, a] if use_preference[n, i] else 0.0
+                        if p > best_v and _legal(c + offsets[a], tgt, ld, t, passable, distance):
+                            best_a, best_v = a, p
+                    net_a = best_a
+                    prop[i] = best_a
+                else:
+                    prop[i] = STAY
+                    for r in range(5):
+                        a = order[i, r]
+                        if a == STAY or _legal(c + offsets[a], tgt, ld, t, passable, distance):
+                            prop[i] = a
+                            break
+                    net_a = prop[i]
+                    if top[n, i]:
+                        has_top = True
+                        # the policy's own proposal, for the caller's override count
+                        best_v = -np.inf
+                        for r in range(5):
+                            a = order[i, r]
+                            if a == STAY or _legal(c + offsets[a], tgt, ld, t, passable, distance):
+                                p = preference[n, i, a]
+                                if p > best_v:
+                                    best_v, net_a = p, a
+                if proposal is not None:
+                    proposal[n, i] = net_a
+                want[i] = c + offsets[prop[i]]
+                moving[i] = prop[i] != STAY
+        if minimal:
+            # ---- the env's conflict rule on the proposals (the fixpoint of
+            # sdqn_torchrl._moves.resolve_conflicts): blocked movers are not "ok"
+            for _ in range(n_agents + 1):
+                changed = False
+                for i in range(n_agents):
+                    if not moving[i]:
+                        continue
+                    for j in range(n_agents):
+                        if j == i:
+                            continue
+                        end_j = want[j] if moving[j] else cell[n, j]
+                        swap = moving[j] and want[j] == cell[n, i] and want[i] == cell[n, j]
+                        if end_j == want[i] or swap:
+                            moving[i] = False
+                            changed = True
+                            break
+                if not changed:
+                    break
+            for i in range(n_agents):
+                fixed[i] = prop[i] == STAY or moving[i]
+            # rule (b) on the proposals: a loaded AGV enters no zone that holds or gets another
+            for i in range(n_agents):
+                if proposal_zones and fixed[i] and prop[i] != STAY and loaded[n, i]:
+                    z = zone[want[i]]
+                    if z >= 0 and z != my_zone[i]:
+                        if zone_count[z] > 0:
+                            fixed[i] = False
+                        else:
+                            for j in range(n_agents):
+                                if (
+                                    j != i
+                                    and moving[j]
+                                    and loaded[n, j]
+                                    and zone[want[j]] == z
+                                    and my_zone[j] != z
+                                ):
+                                    fixed[i] = False
+                                    break
+            clean = True
+            for i in range(n_agents):
+                clean = clean and fixed[i]
+            if not clean:
+                if has_top:
+                    # a stalled agent: PIBT plans the whole env (its completeness argument)
+                    for i in range(n_agents):
+                        fixed[i] = False
+                else:
+                    # idle agents are not kept (PIBT pushes them out of the way for free), and
+                    # kept agents must not rely on a replanned one: a kept move into the cell
+                    # of an agent that is replanned is dropped too (fixpoint)
+                    for i in range(n_agents):
+                        if idle[n, i]:
+                            fixed[i] = False
+                    for _ in range(n_agents + 1):
+                        changed = False
+                        for i in range(n_agents):
+                            if fixed[i] and prop[i] != STAY:
+                                k = occupant[want[i]]
+                                if k >= 0 and k != i and not fixed[k]:
+                                    fixed[i] = False
+                                    changed = True
+                        if not changed:
+                            break
+            if planned is not None:
+                planned[n] = not clean
+            for i in range(n_agents):
+                if fixed[i]:
+                    v = want[i]
+                    nxt[i] = v
+                    reserved[v] = i
+                    if prop[i] != STAY and loaded[n, i]:
+                        z = zone[v]
+                        if z >= 0 and z != my_zone[i]:
+                            zone_entrant[z] = i
         # ---- PIBT with an explicit stack (numba and deep recursion do not mix)
         for root in agents:
             if nxt[root] >= 0:
@@ -282,8 +440,20 @@ class PIBTPlanner:
             return
         a = self._shape[1]
         self.elapsed[rows] = 0
+        self.stalled[rows] = 0
+        self.latched[rows] = False
+        self.best[rows] = np.iinfo(np.int64).max
         self.offset[rows] = self._gen.random((k, a))
         self.rng[rows] = self._gen.integers(1, 2**63, size=k, dtype=np.uint64)
+
+    def distance_to_go(
+        self, cell: np.ndarray, target_cell: np.ndarray, load: np.ndarray
+    ) -> np.ndarray:
+        """Moves to the target int64 ``[N, A]`` (padded flat cells; 0 where no target)."""
+        t = self.tables
+        row = t.target_index[target_cell]
+        dist = t.distance[load.astype(np.int64), np.maximum(row, 0), cell].astype(np.int64)
+        return np.where(row >= 0, dist, 0)
 
     def __call__(
         self,
@@ -295,8 +465,15 @@ class PIBTPlanner:
         job_steps: torch.Tensor | None,
         preference: torch.Tensor | None = None,
         age_fallback: int | None = None,
+        stall_fallback: int | None = None,
+        minimal: bool = False,
+        proposal_zones: bool = True,
     ) -> torch.Tensor:
         """Actions int64 ``[*B, A]`` on ``position``'s device.
+
+        After the call, ``last_top`` (bool ``[N, A]``: agents in fallback), ``last_proposal``
+        (int64 ``[N, A]``: each agent's first legal action by the preference, see
+        :func:`pibt_step`) and ``last_planned`` (bool ``[N]``: envs PIBT planned) describe it.
 
         Args:
             position, target: int ``[*B, A, 2]`` (row, col).
@@ -308,6 +485,12 @@ class PIBTPlanner:
                 distance order. With ``K = 4`` "stay" ranks after every move.
             age_fallback: agents more than this many steps past their last goal use the
                 distance order and get top priority (after loaded AGVs in zones).
+            stall_fallback: agents whose distance-to-go has not improved on its best since
+                their last goal for more than this many steps use the distance order and get
+                top priority until their next goal (a stall, not a long leg, triggers it).
+            minimal: minimal intervention (see :func:`pibt_step`): execute a joint proposal
+                that is already safe, plan only where it is not.
+            proposal_zones: with ``minimal``, whether a proposal must keep rule (b) too.
         """
         lead = position.shape[:-2]
         n_agents = position.shape[-2]
@@ -320,20 +503,33 @@ class PIBTPlanner:
         target_cell = (tgt[..., 0] + 1) * wp + tgt[..., 1] + 1
         load = loaded.reshape(n_envs, n_agents).cpu().numpy().astype(np.bool_)
         idle = phase.reshape(n_envs, n_agents).cpu().numpy() == PHASE_IDLE
+        goal = np.zeros((n_envs, n_agents), dtype=np.bool_)
         if self._shape != (n_envs, n_agents):
             self._shape = (n_envs, n_agents)
             self.elapsed = np.zeros((n_envs, n_agents), dtype=np.int64)
+            self.stalled = np.zeros((n_envs, n_agents), dtype=np.int64)
+            self.best = np.zeros((n_envs, n_agents), dtype=np.int64)
+            self.latched = np.zeros((n_envs, n_agents), dtype=np.bool_)
             self.offset = np.zeros((n_envs, n_agents), dtype=np.float64)
             self.rng = np.zeros(n_envs, dtype=np.uint64)
             self._restart(np.arange(n_envs))
         else:
             self.elapsed += 1
+            self.stalled += 1
             if goal_reached is not None:
                 goal = goal_reached.reshape(n_envs, n_agents).cpu().numpy().astype(np.bool_)
                 self.elapsed[goal] = 0
             if job_steps is not None:
                 fresh = job_steps.reshape(n_envs, -1)[:, 0].cpu().numpy() == 0
                 self._restart(np.flatnonzero(fresh))
+        # progress since the last goal: the best distance-to-go and steps since it improved
+        # (a goal, or idling, starts afresh; a latched agent stays in fallback until its goal)
+        dist = self.distance_to_go(cell, target_cell, load)
+        start = goal | idle
+        improved = start | (dist < self.best)
+        self.best = np.where(start, dist, np.minimum(self.best, dist))
+        self.stalled[improved] = 0
+        self.latched &= ~start
         if preference is None:
             pref = np.zeros((n_envs, n_agents, 5), dtype=np.float64)
             use = np.zeros((n_envs, n_agents), dtype=np.bool_)
@@ -350,8 +546,14 @@ class PIBTPlanner:
             use = np.ones((n_envs, n_agents), dtype=np.bool_)
         top = np.zeros((n_envs, n_agents), dtype=np.bool_)
         if age_fallback is not None:
-            top = self.elapsed > int(age_fallback)
-            use = use & ~top
+            top |= self.elapsed > int(age_fallback)
+        if stall_fallback is not None:
+            self.latched |= self.stalled > int(stall_fallback)
+            top |= self.latched
+        top &= ~idle
+        use = use & ~top
+        proposal = np.full((n_envs, n_agents), STAY, dtype=np.int64)
+        planned = np.ones(n_envs, dtype=np.bool_)
         t = self.tables
         actions = pibt_step(
             cell,
@@ -369,6 +571,12 @@ class PIBTPlanner:
             t.zone,
             t.num_zones,
             t.offsets,
+            bool(minimal),
+            proposal,
+            planned,
+            bool(proposal_zones),
         )
         self.last_top = top
+        self.last_proposal = proposal
+        self.last_planned = planned
         return torch.from_numpy(actions).to(device).reshape(*lead, n_agents)

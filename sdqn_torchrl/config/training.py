@@ -40,8 +40,17 @@ class EvalConfig:
     # shields.json / shields.md, with the override rate per busy agent-step
     shields: list[str] = field(default_factory=list)
     # with safety_fallback=pibt: an agent this many steps past its last goal uses PIBT's
-    # distance order and top priority (null: off)
+    # distance order and top priority (null: off; fires on long legs too, see pibt_stall_fallback)
     pibt_age_fallback: int | None = None
+    # with safety_fallback=pibt: "minimal" (a joint proposal that is already safe is executed
+    # unchanged, PIBT plans only where it is not) or "replan" (PIBT plans every step)
+    pibt_mode: str = "minimal"
+    # with safety_fallback=pibt: an agent whose distance-to-go has not improved for this many
+    # steps uses PIBT's distance order and top priority until its next goal (null: off)
+    pibt_stall_fallback: int | None = 32
+    # with pibt_mode=minimal: a proposal must also keep the dead-end-zone rule to be executed
+    # unchanged (false: only PIBT's own moves keep it; no completeness argument then)
+    pibt_strict_zones: bool = True
     output_suffix: str = ""  # sdqn-eval writes evaluation<suffix>.json / shields<suffix>.json, .md
 
 

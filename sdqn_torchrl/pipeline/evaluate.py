@@ -96,6 +96,7 @@ def stage_evaluate_shields(
     over jobs): a shield that overrides most actions is a planner, not a learned policy.
     """
     from sdqn_torchrl.streams import eval_stream
+    from sdqn_torchrl.training.env_factory import pibt_options
     from sdqn_torchrl.training.guided import add_shield
 
     seed, jobs = eval_stream(cfg, "test")
@@ -125,7 +126,9 @@ def stage_evaluate_shields(
             seed_everything(seed)
             env = make_eval_env(cfg, safety_filter=False, stream="test")
             if fallback != "none":
-                kwargs = {"pibt_age_fallback": age} if fallback == "pibt" else {}
+                kwargs = (
+                    {"pibt_age_fallback": age, **pibt_options(cfg)} if fallback == "pibt" else {}
+                )
                 env = add_shield(env, fallback, **kwargs)
             metrics = evaluate_policy(
                 env,
@@ -145,6 +148,7 @@ def stage_evaluate_shields(
             summary.update(
                 fallback=fallback,
                 pibt_age_fallback=age,
+                **(pibt_options(cfg) if fallback == "pibt" else {}),
                 job_stream={"stream": "test", "test_seed": int(cfg.eval.test_seed), "jobs": jobs},
             )
             results.setdefault(name, {})[shield] = {**summary, "jobs_detail": metrics.to_dict()}

@@ -18,7 +18,25 @@ from sdqn_torchrl.transforms import (
 )
 from sdqn_torchrl.transforms.encoding import FLEET_CHANNELS
 
-__all__ = ["make_env", "make_eval_env", "observation_channels"]
+__all__ = ["make_env", "make_eval_env", "observation_channels", "pibt_options"]
+
+
+def pibt_options(cfg: Any) -> dict:
+    """The PIBT shield's mode, stall fallback and zone strictness of ``cfg.eval``.
+
+    Configs written before these options existed get the shield's defaults.
+
+    Examples:
+        >>> from sdqn_torchrl.config import TrainConfig
+        >>> pibt_options(TrainConfig())["pibt_mode"]
+        'minimal'
+    """
+    ev = cfg.eval
+    return {
+        "pibt_mode": getattr(ev, "pibt_mode", "minimal"),
+        "pibt_stall_fallback": getattr(ev, "pibt_stall_fallback", 32),
+        "pibt_strict_zones": bool(getattr(ev, "pibt_strict_zones", True)),
+    }
 
 
 def observation_channels(cfg: Any) -> int:
@@ -82,6 +100,7 @@ def make_env(
                 pibt_age_fallback=cfg.eval.pibt_age_fallback,
                 pibt_seed=seed,
                 layout=base.layout,
+                **pibt_options(cfg),
             )
         )
     if collision_limit:

@@ -233,6 +233,11 @@ def add_shield(env, fallback: str, **kwargs):
 
 
 def shield_kwargs(cfg: Any, fallback: str) -> dict:
-    """Extra :class:`SafetyFilter` arguments of ``cfg.eval`` (the PIBT age fallback, if any)."""
+    """Extra :class:`SafetyFilter` arguments of ``cfg.eval`` for ``fallback="pibt"`` (the age
+    fallback, if any, the mode, the stall fallback and the zone strictness)."""
+    if fallback != "pibt":
+        return {}
+    from sdqn_torchrl.training.env_factory import pibt_options
+
     age = getattr(cfg.eval, "pibt_age_fallback", None)
-    return {} if age is None or fallback != "pibt" else {"pibt_age_fallback": age}
+    return {**({} if age is None else {"pibt_age_fallback": age}), **pibt_options(cfg)}

@@ -45,6 +45,39 @@ class SafetyFilter(Transform):
 
     Works with a 4-action policy (no "stay" output): the env must accept ``stay_action`` anyway.
 
+    **The PIBT shield** (``fallback="pibt"``). The *proposal* of an agent is its first legal
+    action by the preference: legal under the env's static rules (walls, grid edges, loaded AGVs
+    on aisles and their own target only) and no stranding move of a loaded AGV. Occupied cells
+    are *not* illegal (unlike ``action_mask_key``, which forbids following an AGV into the cell
+    it vacates): the env executes such moves, and PIBT and token passing rely on them. In the
+    default ``pibt_mode="minimal"``, per environment:
+
+    * if the joint proposal is collision-free under the env's rule (the fixpoint of
+      :func:`~sdqn_torchrl._moves.resolve_conflicts`) and keeps the dead-end-zone rule (a
+      loaded AGV enters no zone that holds or gets another loaded AGV), it is executed
+      unchanged: a plan that is already safe is not touched;
+    * otherwise the agents whose proposal still holds are kept and PIBT plans the others
+      around them with their preferences (kept moves reserve their cells, and a kept move into
+      the cell of a replanned agent is dropped, so the result never collides); idle agents are
+      not kept (pushing them out of the way costs nothing);
+    * an agent that *stalls* (``pibt_stall_fallback``: its distance-to-go has not improved for
+      K steps) uses the distance order, with its preference breaking ties among moves of equal
+      distance, until its next goal; if its env's proposal is not safe, PIBT plans the whole
+      env with the stalled agents at top priority. This is PIBT's progress argument (the top
+      agent moves along a shortest path, pushing the others), so jobs still finish; unlike a
+      trigger on the steps since the last goal, a stall does not fire on a long leg that
+      makes progress, so it leaves good plans alone.
+
+    ``pibt_mode="replan"`` is the earlier behaviour: PIBT plans every agent every step with the
+    preferences as candidate orders (with distance preferences it is PIBT itself).
+
+    **Overrides** (``fallback="pibt"``) are changed next cells: a busy agent is overridden when
+    its executed next cell is neither the cell its proposal asks for nor the cell the env would
+    give it if the joint proposal were executed. A blocked move turned into "stay" is not an
+    override (same cell), nor is an action that differs but ends in the same cell. Note that
+    ``executed_action_key`` is written in ``"next"``: after :func:`~torchrl.envs.utils.step_mdp`
+    the root entry is the *previous* step's executed action, compare it with ``("next", ...)``.
+
     Args:
         action_key: the agents' action entry (int64 ``[*B, A]``).
         position_key: int64 ``[*B, A, 2]`` ``(row, col)`` at time ``t``.
@@ -61,21 +94,31 @@ class SafetyFilter(Transform):
             a ``QValueActor``) that is safe given the others' moves, stay if none is. Why: after
             a stop a deterministic policy sees (almost) the same state and picks the same
             colliding move again, so one conversion error can freeze a single AGV for good.
-            ``"pibt"``: the CS-PIBT shield (Veerapaneni et al., ICAPS 2024): the joint action
-            is planned by the PIBT core (:mod:`sdqn_torchrl._pibt`, with the RMFS rules: no
-            stranding, dead-end zones) with each agent's candidate moves, stay included,
-            ordered by the policy's action values (``action_value_key``; without them: the
-            chosen action first, then distance-to-go). Conflicts are resolved by pushing
-            instead of stopping, so the network keeps control and PIBT only changes what it
-            must. ``override_key``/``count_key`` then count executed action != the network's
-            best legal action (busy agents only). Needs the layout (``layout=``, or taken from
-            the env this transform is appended to) and the env's target/loaded/phase/goal/
-            job-steps entries (``pibt_keys``).
+            ``"pibt"``: the CS-PIBT shield (Veerapaneni et al., ICAPS 2024) around the PIBT
+            core (:mod:`sdqn_torchrl._pibt`, with the RMFS rules: no stranding, dead-end
+            zones); each agent's candidate moves, stay included, are ordered by the policy's
+            action values (``action_value_key``; without them: the chosen action first, then
+            distance-to-go). See "The PIBT shield" above. Needs the layout (``layout=``, or
+            taken from the env this transform is appended to) and the env's target/loaded/
+            phase/goal/job-steps entries (``pibt_keys``).
         action_value_key: per-action values ``[*B, A, K_policy]`` for ``fallback="best_safe"``
             and ``"pibt"``.
         pibt_age_fallback: with ``fallback="pibt"``: an agent more than this many steps past its
-            last goal uses the distance order and gets top priority (PIBT's progress guarantee;
-            NOTES section 7: K=25 made every prototype network finish every job). ``None``: off.
+            last goal uses the distance order and gets top priority. ``None`` (default): off.
+            It also fires on ordinary long legs, so it overrides good plans; prefer
+            ``pibt_stall_fallback`` (kept to reproduce earlier runs with ``pibt_mode="replan"``).
+        pibt_mode: with ``fallback="pibt"``: ``"minimal"`` (default, minimal intervention) or
+            ``"replan"`` (PIBT plans every env every step, the earlier behaviour).
+        pibt_stall_fallback: with ``fallback="pibt"``: an agent whose distance-to-go has not
+            improved on its best since its last goal for more than this many steps uses the
+            distance order and gets top priority until its next goal. ``None``: off (then
+            nothing guarantees progress in ``"minimal"`` mode: a fleet that always stays is
+            safe, and is left alone).
+        pibt_strict_zones: with ``pibt_mode="minimal"``: a proposal is executed unchanged only
+            if it also keeps the dead-end-zone rule (default). ``False``: only PIBT's own moves
+            keep it, a collision-free proposal that fills a zone is trusted; this keeps plans
+            that are safe by other means (token passing's reservations) but loses the
+            completeness argument: with random preferences jobs then deadlock.
         pibt_seed: seed of the shield's priority offsets and tie breaks.
         layout: the :class:`~sdqn_torchrl.envs.WarehouseLayout` for ``fallback="pibt"``
             (default: the parent env's ``layout``).
@@ -93,6 +136,17 @@ class SafetyFilter(Transform):
         False
         >>> td["next", "safety_overrides"][:, -1].sum() > 0  # random actions: it fired
         tensor(True)
+
+        The PIBT shield leaves a plan that is already safe alone (PIBT's own actions here):
+
+        >>> from sdqn_torchrl.modules.pibt import PIBTPolicy
+        >>> env = TransformedEnv(
+        ...     RMFSEnv(layout="paper", num_agvs=8, batch_size=[2], seed=0),
+        ...     SafetyFilter(fallback="pibt"),
+        ... )
+        >>> td = env.rollout(100, PIBTPolicy(env.base_env.layout), break_when_any_done=False)
+        >>> int(td["next", "safety_overrides"][:, -1].sum())
+        0
     """
 
     invertible = True
@@ -112,6 +166,9 @@ class SafetyFilter(Transform):
         action_value_key: NestedKey = ("agents", "action_value"),
         pibt_age_fallback: int | None = None,
         pibt_seed: int = 0,
+        pibt_mode: str = "minimal",
+        pibt_stall_fallback: int | None = 32,
+        pibt_strict_zones: bool = True,
         layout=None,
         pibt_keys: dict[str, NestedKey] | None = None,
     ) -> None:
@@ -120,12 +177,22 @@ class SafetyFilter(Transform):
                 f"SafetyFilter: fallback must be 'stay' (the paper), 'best_safe' or 'pibt', got "
                 f"{fallback!r}."
             )
-        if pibt_age_fallback is not None and int(pibt_age_fallback) < 0:
+        for name, k in (
+            ("pibt_age_fallback", pibt_age_fallback),
+            ("pibt_stall_fallback", pibt_stall_fallback),
+        ):
+            if k is not None and int(k) < 0:
+                raise ValueError(f"SafetyFilter: {name} must be >= 0 or None, got {k}.")
+        if pibt_mode not in ("minimal", "replan"):
             raise ValueError(
-                f"SafetyFilter: pibt_age_fallback must be >= 0 or None, got {pibt_age_fallback}."
+                f"SafetyFilter: pibt_mode must be 'minimal' (execute a safe proposal unchanged) "
+                f"or 'replan' (PIBT plans every step), got {pibt_mode!r}."
             )
         self.fallback = fallback
+        self.pibt_mode = pibt_mode
+        self.pibt_strict_zones = bool(pibt_strict_zones)
         self.pibt_age_fallback = None if pibt_age_fallback is None else int(pibt_age_fallback)
+        self.pibt_stall_fallback = None if pibt_stall_fallback is None else int(pibt_stall_fallback)
         self.pibt_seed = int(pibt_seed)
         self._layout = layout
         self._planner = None
@@ -170,6 +237,8 @@ class SafetyFilter(Transform):
                 "action_deltas."
             )
         self.register_buffer("deltas", deltas.to(torch.int64), persistent=False)
+        # the PIBT core's own encoding, whatever action_deltas says
+        self._pibt_deltas = _moves.action_deltas()
         self.grid_shape = None if grid_shape is None else (int(grid_shape[0]), int(grid_shape[1]))
 
     def filter(self, action: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
@@ -227,21 +296,11 @@ class SafetyFilter(Transform):
             self._planner = _pibt.PIBTPlanner(layout, seed=self.pibt_seed)
         keys = self.pibt_keys
         values = tensordict.get(self.action_value_key, None)
-        if values is None:
-            # no values: the chosen action first, the distance order after it
-            preference = torch.nn.functional.one_hot(action, 5).float()
-            best = action
-        else:
-            preference = values
-            legal = tensordict.get(self.action_mask_key, None) if self.action_mask_key else None
-            scored = values.float()
-            if scored.shape[-1] == 4:
-                scored = torch.nn.functional.pad(scored, (0, 1), value=-torch.inf)
-            if legal is not None:
-                scored = torch.where(legal, scored, -torch.inf)
-            best = torch.where(torch.isinf(scored).all(-1), self.stay_action, scored.argmax(-1))
+        # no values: the chosen action first, the distance order after it
+        preference = torch.nn.functional.one_hot(action, 5).float() if values is None else values
+        position = tensordict.get(self.position_key)
         executed = self._planner(
-            tensordict.get(self.position_key),
+            position,
             tensordict.get(keys["target"]),
             tensordict.get(keys["loaded"]),
             tensordict.get(keys["phase"]),
@@ -249,9 +308,23 @@ class SafetyFilter(Transform):
             tensordict.get(keys["job_steps"], None),
             preference=preference,
             age_fallback=self.pibt_age_fallback,
+            stall_fallback=self.pibt_stall_fallback,
+            minimal=self.pibt_mode == "minimal",
+            proposal_zones=self.pibt_strict_zones,
         )
+        # an override is a changed next cell: the executed one is neither the cell the proposal
+        # (each agent's first legal action by the preference) asks for, nor the cell the env
+        # would give it if the joint proposal were executed (a blocked move stays put)
+        proposal = torch.from_numpy(self._planner.last_proposal).to(position.device)
+        proposal = proposal.reshape(action.shape)
+        deltas = self._pibt_deltas.to(position.device)
+        desired = position + deltas.index_select(0, proposal.flatten()).view_as(position)
+        moves = resolve_conflicts(position, desired, proposal != STAY)
+        env_next = torch.where(moves.unsqueeze(-1), desired, position)
+        executed_next = position + deltas.index_select(0, executed.flatten()).view_as(position)
         busy = tensordict.get(keys["phase"]).reshape(action.shape) != PHASE_IDLE
-        tensordict.set(self.override_key, ((executed != best) & busy).unsqueeze(-1))
+        changed = (executed_next != desired).any(-1) & (executed_next != env_next).any(-1)
+        tensordict.set(self.override_key, (changed & busy).unsqueeze(-1))
         return executed
 
     def safe_action(self, action: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import step_mdp
 
-from sdqn_torchrl.envs import PHASE_IDLE, RMFSEnv
+from sdqn_torchrl._moves import resolve_conflicts
+from sdqn_torchrl.envs import PHASE_IDLE, RMFSEnv, WarehouseLayout
 from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules.pibt import PIBTPolicy
+from sdqn_torchrl.modules.token_passing import TokenPassingPolicy
 from sdqn_torchrl.transforms import SafetyFilter
+
+_DELTAS = torch.tensor([[-1, 0], [0, 1], [1, 0], [0, -1], [0, 0]])
 
 _UNREACHABLE = 1 << 30
 
@@ -54,9 +60,16 @@ class RandomValues(torch.nn.Module):
 
 
 def test_distance_preferences_reproduce_pibt_policy_exactly():
+    # the replan mode is CS-PIBT: with distance preferences it is PIBT itself
     env = TransformedEnv(
         RMFSEnv("paper", num_agvs=8, batch_size=[4], seed=0),
-        SafetyFilter(fallback="pibt", pibt_seed=5, executed_action_key=("agents", "executed")),
+        SafetyFilter(
+            fallback="pibt",
+            pibt_mode="replan",
+            pibt_stall_fallback=None,
+            pibt_seed=5,
+            executed_action_key=("agents", "executed"),
+        ),
     )
     values = DistanceValues(env.base_env.layout)
     planner = PIBTPolicy(env.base_env.layout, seed=5)
@@ -70,10 +83,18 @@ def test_distance_preferences_reproduce_pibt_policy_exactly():
         td = td["next"]
 
 
-def test_random_preferences_with_age_fallback_finish_fresh_8_agv_jobs():
+@pytest.mark.parametrize(
+    "shield",
+    [
+        {},  # minimal intervention with the stall fallback (the default)
+        {"pibt_mode": "replan", "pibt_age_fallback": 25, "pibt_stall_fallback": None},
+    ],
+    ids=["minimal", "replan_age"],
+)
+def test_random_preferences_finish_fresh_8_agv_jobs(shield):
     env = TransformedEnv(
-        RMFSEnv("paper", num_agvs=8, batch_size=[3], seed=0, max_steps=6000),
-        SafetyFilter(fallback="pibt", pibt_age_fallback=25, pibt_seed=0),
+        RMFSEnv("paper", num_agvs=8, batch_size=[3], seed=0, max_steps=12000),
+        SafetyFilter(fallback="pibt", pibt_seed=0, **shield),
     )
     metrics = evaluate_policy(env, RandomValues(0), seed=123, detect_cycles=False)
     assert all(metrics.finished), metrics.summary()
@@ -82,10 +103,10 @@ def test_random_preferences_with_age_fallback_finish_fresh_8_agv_jobs():
     assert min(metrics.safety_overrides) > 0
 
 
-def test_shield_never_strands_and_counts_overrides_against_the_best_legal_action():
+def test_shield_never_strands_and_flags_exactly_the_changed_next_cells():
     env = TransformedEnv(
         RMFSEnv("paper", num_agvs=8, batch_size=[16], seed=2),
-        SafetyFilter(fallback="pibt", pibt_age_fallback=25),
+        SafetyFilter(fallback="pibt"),
     )
     layout = env.base_env.layout
     width = layout.shape[1]
@@ -94,23 +115,38 @@ def test_shield_never_strands_and_counts_overrides_against_the_best_legal_action
     td = env.reset()
     for _ in range(150):
         td = policy(td)
+        pos, target = td["agents", "position"], td["agents", "target"]
+        loaded = td["agents", "loaded"].squeeze(-1)
+        # the top legal preference: the env's static rules (occupancy left to the conflict
+        # rule) and no stranding
+        static_ok = env.base_env._move_ok.view(16, 8, 5).clone()
+        nb = pos.unsqueeze(-2) + _DELTAS
+        inside = ((nb >= 0) & (nb < width)).all(-1)
+        flat_nb = nb[..., 0].clamp(0, width - 1) * width + nb[..., 1].clamp(0, width - 1)
+        t = (target[..., 0] * width + target[..., 1]).unsqueeze(-1).expand_as(flat_nb)
+        strands = loaded.unsqueeze(-1) & (fields[1][t, flat_nb] >= _UNREACHABLE)
+        legal = static_ok & inside & ~strands
+        legal[..., 4] = True
+        proposal = torch.where(legal, td["agents", "action_value"], -1.0).argmax(-1)
+        desired = pos + _DELTAS[proposal]
+        env_next = torch.where(
+            resolve_conflicts(pos, desired, proposal != 4).unsqueeze(-1), desired, pos
+        )
         td = env.step(td)
         nxt = td["next"]
         assert not bool(nxt["agents", "collision"].any())
-        pos, target = nxt["agents", "position"], nxt["agents", "target"]
-        loaded = nxt["agents", "loaded"].squeeze(-1).long()
+        npos, ntarget = nxt["agents", "position"], nxt["agents", "target"]
+        nloaded = nxt["agents", "loaded"].squeeze(-1).long()
         dist = fields[
-            loaded, target[..., 0] * width + target[..., 1], pos[..., 0] * width + pos[..., 1]
+            nloaded, ntarget[..., 0] * width + ntarget[..., 1], npos[..., 0] * width + npos[..., 1]
         ]
         assert bool((dist < _UNREACHABLE).all())
-        # an override flag is exactly "executed != best legal", for busy agents
-        best = torch.where(td["agents", "action_mask"], td["agents", "action_value"], -1.0)
-        moved = nxt["agents", "position"] - td["agents", "position"]
-        deltas = torch.tensor([[-1, 0], [0, 1], [1, 0], [0, -1], [0, 0]])
-        executed = (moved.unsqueeze(-2) == deltas).all(-1).float().argmax(-1)
+        # an override flag is exactly "the next cell is neither the asked-for one nor the one
+        # the env would have given the proposal", for busy agents
         busy = td["agents", "phase"].squeeze(-1) != PHASE_IDLE
+        changed = (npos != desired).any(-1) & (npos != env_next).any(-1)
         flag = nxt["agents", "safety_override"].squeeze(-1)
-        assert torch.equal(flag, (executed != best.argmax(-1)) & busy)
+        assert torch.equal(flag, changed & busy)
         td = nxt
 
 
@@ -126,6 +162,10 @@ def test_pibt_fallback_without_values_follows_the_chosen_action_and_stop_stays_d
     assert (td["next", "agents", "executed"] == 4).all()
     with pytest.raises(ValueError, match="pibt_age_fallback"):
         SafetyFilter(fallback="pibt", pibt_age_fallback=-1)
+    with pytest.raises(ValueError, match="pibt_stall_fallback"):
+        SafetyFilter(fallback="pibt", pibt_stall_fallback=-1)
+    with pytest.raises(ValueError, match="pibt_mode"):
+        SafetyFilter(fallback="pibt", pibt_mode="always")
     with pytest.raises(ValueError, match="unknown pibt_keys"):
         SafetyFilter(fallback="pibt", pibt_keys={"tgt": "x"})
 
@@ -142,3 +182,177 @@ def test_eval_config_builds_the_shield():
     assert shield.fallback == "pibt" and shield.pibt_age_fallback == 25
     td = env.rollout(20, RandomValues(0), break_when_any_done=False)
     assert not bool(td["next", "agents", "collision"].any())
+
+
+# ---------------------------------------------------------------- minimal intervention
+
+
+def _one_step(agents: dict, values: list[list[float]], **shield) -> tuple[TensorDict, SafetyFilter]:
+    """The shield's inverse call on one hand-made ``paper`` state (batch of one env)."""
+    layout = WarehouseLayout.load("paper")
+    f = SafetyFilter(fallback="pibt", layout=layout, **shield)
+    n = len(agents["position"])
+    td = TensorDict(
+        {
+            "agents": {
+                "position": torch.tensor([agents["position"]]),
+                "target": torch.tensor([agents["target"]]),
+                "loaded": torch.tensor([agents["loaded"]]).view(1, n, 1),
+                "phase": torch.tensor([agents["phase"]]).view(1, n, 1),
+                "goal_reached": torch.zeros(1, n, 1, dtype=torch.bool),
+                "action_value": torch.tensor([values]),
+                "action": torch.tensor([values]).argmax(-1),
+            },
+            "job_steps": torch.zeros(1, 1, dtype=torch.int64),
+        },
+        batch_size=[1],
+    )
+    return f._inv_call(td), f
+
+
+def _ends(td: TensorDict) -> torch.Tensor:
+    pos = td["agents", "position"][0]
+    return pos + _DELTAS[td["agents", "action"][0]]
+
+
+def _env_rule_moves_all(td: TensorDict) -> bool:
+    """The executed joint action collides nowhere under the env's own conflict rule."""
+    pos, action = td["agents", "position"], td["agents", "action"]
+    moving = action != 4
+    return bool(torch.equal(resolve_conflicts(pos, pos + _DELTAS[action], moving), moving))
+
+
+def test_pibt_own_actions_behind_the_shield_are_pibt_with_zero_overrides():
+    shielded = TransformedEnv(
+        RMFSEnv("paper", num_agvs=8, batch_size=[2], seed=0), SafetyFilter(fallback="pibt")
+    )
+    alone = RMFSEnv("paper", num_agvs=8, batch_size=[2], seed=0)
+    shielded.set_seed(7)
+    alone.set_seed(7)
+    teacher = PIBTPolicy(alone.layout, seed=0)
+    reference = PIBTPolicy(alone.layout, seed=0)
+    td, ref = shielded.reset(), alone.reset()
+    for _ in range(300):
+        td = teacher(td)
+        # the teacher's action as the top preference (then distance-to-go)
+        td["agents", "action_value"] = torch.nn.functional.one_hot(td["agents", "action"], 5)
+        td = shielded.step(td)
+        ref = alone.step(reference(ref))
+        assert torch.equal(td["next", "agents", "position"], ref["next", "agents", "position"])
+        assert not bool(td["next", "agents", "safety_override"].any())
+        td, ref = step_mdp(td, exclude_action=True), step_mdp(ref, exclude_action=True)
+    assert int(td["safety_overrides"].sum()) == 0
+
+
+def test_collision_free_proposal_is_executed_unchanged():
+    # token passing's plans are collision-free; with rule (b) left to PIBT's own moves the
+    # shield must not touch them
+    env = TransformedEnv(
+        RMFSEnv("paper", num_agvs=8, batch_size=[2], seed=0),
+        SafetyFilter(
+            fallback="pibt", pibt_strict_zones=False, executed_action_key=("agents", "executed")
+        ),
+    )
+    teacher = TokenPassingPolicy(env.base_env.layout)
+    td = env.reset()
+    for _ in range(200):
+        td = env.step(teacher(td))
+        assert torch.equal(td["next", "agents", "executed"], td["agents", "action"])
+        assert not bool(td["next", "agents", "safety_override"].any())
+        td = step_mdp(td, exclude_action=True)
+    # a hand-made safe joint move, with a follower into a vacated cell: unchanged, not planned
+    agents = {
+        "position": [[0, 5], [0, 4], [6, 0]],
+        "target": [[1, 7], [1, 7], [1, 1]],
+        "loaded": [False, False, False],
+        "phase": [0, 0, 0],
+    }
+    values = [[0, 1, 0, 0, 0], [0, 1, 0, 0, 0], [0, 0, 1, 0, 0]]  # right, right, down
+    out, f = _one_step(agents, values)
+    assert out["agents", "action"].tolist() == [[1, 1, 2]]
+    assert not bool(f._planner.last_planned.any())
+    assert not bool(out["agents", "safety_override"].any())
+
+
+def test_conflicting_proposal_is_resolved_and_unaffected_agents_are_kept():
+    agents = {
+        "position": [[0, 5], [0, 7], [6, 0]],
+        "target": [[1, 7], [1, 4], [1, 1]],
+        "loaded": [False, False, False],
+        "phase": [0, 0, 0],
+    }
+    values = [[0, 1, 0, 0, 0], [0, 0, 0, 1, 0], [0, 0, 1, 0, 0]]  # both into (0, 6); down
+    out, f = _one_step(agents, values)
+    ends = _ends(out)
+    assert len({tuple(e) for e in ends.tolist()}) == 3
+    assert _env_rule_moves_all(out)
+    assert bool(f._planner.last_planned.all())
+    assert (ends[:2] == torch.tensor([0, 6])).all(-1).sum() == 1  # exactly one gets the cell
+    assert out["agents", "action"][0, 2] == 2  # the unaffected agent keeps its move
+
+
+def test_blocked_move_versus_stay_is_not_an_override():
+    # agent 0 asks to enter the cell of agent 1, which stays: the env would block it, the
+    # shield makes it stay (its next preference): same next cell, no override
+    agents = {
+        "position": [[0, 5], [0, 6]],
+        "target": [[1, 7], [1, 4]],
+        "loaded": [False, False],
+        "phase": [0, 0],
+    }
+    out, _ = _one_step(agents, [[0, 1.0, 0, 0, 0.9], [0, 0, 0, 0, 1.0]])
+    assert out["agents", "action"].tolist() == [[4, 4]]
+    assert not bool(out["agents", "safety_override"].any())
+    # its next preference is a move down instead: that changes where it goes
+    out, _ = _one_step(agents, [[0, 1.0, 0.9, 0, 0], [0, 0, 0, 0, 1.0]])
+    assert out["agents", "action"].tolist() == [[2, 4]]
+    assert out["agents", "safety_override"].view(-1).tolist() == [True, False]
+
+
+@pytest.mark.parametrize("strict", [True, False])
+def test_dead_end_zone_rule_is_enforced_on_a_collision_free_proposal(strict):
+    # loaded agent 0 is inside the station zone of (15, 3); loaded agent 1 proposes to enter it
+    # from (12, 3): no collision, but rule (b) forbids a second loaded AGV in the zone
+    agents = {
+        "position": [[14, 0], [12, 3]],
+        "target": [[15, 3], [15, 3]],
+        "loaded": [True, True],
+        "phase": [1, 1],
+    }
+    out, f = _one_step(agents, [[0, 0, 1, 0, 0], [0, 0, 1, 0, 0]], pibt_strict_zones=strict)
+    assert out["agents", "action"][0, 0] == 2  # the agent inside keeps its move
+    entered = bool(out["agents", "action"][0, 1] == 2)
+    assert entered != strict
+    assert _env_rule_moves_all(out)
+
+
+def test_stranding_move_is_never_the_proposal():
+    # a loaded AGV at station (15, 9) prefers the pocket (15, 10): its pod spot (1, 1) would be
+    # unreachable from there
+    agents = {"position": [[15, 9]], "target": [[1, 1]], "loaded": [True], "phase": [2]}
+    out, f = _one_step(agents, [[0, 1.0, 0, 0, 0.5]])
+    assert f._planner.last_proposal.tolist() == [[4]]  # the next preference: stay
+    assert out["agents", "action"].tolist() == [[4]]
+    assert not bool(out["agents", "safety_override"].any())  # the top *legal* one was kept
+
+
+def test_stall_fallback_finishes_a_fleet_that_always_stays():
+    # a policy that never moves proposes a collision-free joint action forever: only the stall
+    # fallback can finish the job
+    layout = WarehouseLayout.grid(2, 2, start_cells=3)
+    env = TransformedEnv(
+        RMFSEnv(layout, num_agvs=3, batch_size=[2], seed=0, max_steps=3000),
+        SafetyFilter(fallback="pibt", pibt_stall_fallback=8),
+    )
+
+    class Stay(torch.nn.Module):
+        def forward(self, td):
+            values = torch.zeros(td["agents", "position"].shape[:-1] + (5,))
+            values[..., 4] = 1.0
+            td["agents", "action_value"] = values
+            td["agents", "action"] = values.argmax(-1)
+            return td
+
+    metrics = evaluate_policy(env, Stay(), seed=1, detect_cycles=False)
+    assert all(metrics.finished), metrics.summary()
+    assert sum(metrics.collisions) == 0
