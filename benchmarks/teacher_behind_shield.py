@@ -6,10 +6,12 @@ same fresh jobs (one env batch, job seed ``--job-seed``), rows:
 * the teacher alone (no shield);
 * the teacher's own actions as the top preference behind ``SafetyFilter(fallback="pibt")`` in
   its default minimal-intervention mode (what a perfect imitator of the teacher gets);
+* the same with ``pibt_strict_zones=False`` (a collision-free proposal may fill a dead-end zone);
 * for reference, the same behind the previous behaviour (``pibt_mode="replan"``: PIBT plans every
   step, with the age fallback ``--old-age``), unless ``--no-old``.
 
-The teacher runs in closed loop: it sees the states the shielded fleet reaches (token passing
+``random`` (uniform random action values, shielded rows only) checks that the shield alone still
+finishes every job. The teacher runs in closed loop: it sees the states the shielded fleet reaches (token passing
 replans a warehouse whose AGV left its plan). Columns: finished jobs, completion degree, action
 length (sum of busy AGVs' actions until the job is done, ``evaluation.py``'s ``action_length``,
 mean over finished jobs), makespan, and the override rate: changed next cells (the shield's
@@ -36,7 +38,21 @@ from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules.planners import make_planner
 from sdqn_torchrl.transforms import SafetyFilter
 
-TEACHERS = ("pibt", "token_passing", "shortest_path")
+TEACHERS = ("pibt", "token_passing", "shortest_path", "random")
+
+
+class RandomPreferences(torch.nn.Module):
+    """Uniform random action values (a seeded stream): the weakest "teacher", no plan at all."""
+
+    def __init__(self, seed: int = 0) -> None:
+        super().__init__()
+        self.gen = torch.Generator().manual_seed(seed)
+
+    def forward(self, td):
+        values = torch.rand(td["agents", "position"].shape[:-1] + (5,), generator=self.gen)
+        td["agents", "action_value"] = values
+        td["agents", "action"] = values.argmax(-1)
+        return td
 
 
 def cpu_model() -> str:
@@ -57,7 +73,8 @@ def run_row(args, teacher: str, agvs: int, shield: dict | None) -> dict:
     if shield is not None:
         env = TransformedEnv(env, SafetyFilter(fallback="pibt", pibt_seed=0, **shield))
     # no action values: the shield ranks the teacher's action first, then distance-to-go
-    policy = make_planner(teacher, env.layout if shield is None else env.base_env.layout)
+    layout = env.layout if shield is None else env.base_env.layout
+    policy = RandomPreferences(0) if teacher == "random" else make_planner(teacher, layout)
     start = time.perf_counter()
     m = evaluate_policy(
         env,
@@ -87,7 +104,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--agvs", nargs="+", type=int, default=[8])
     parser.add_argument("--jobs", type=int, default=3)
     parser.add_argument("--job-seed", type=int, default=2026)
-    parser.add_argument("--stall", type=int, default=32, help="the shield's pibt_stall_fallback")
+    parser.add_argument("--stall", type=int, default=16, help="the shield's pibt_stall_fallback")
     parser.add_argument("--old-age", type=int, default=25, help="the old mode's age fallback")
     parser.add_argument("--no-old", action="store_true", help="skip the old-mode rows")
     parser.add_argument("--max-agent-actions", type=int, default=18_000)
@@ -120,8 +137,10 @@ def main(argv: list[str] | None = None) -> None:
         for teacher in args.teachers:
             alone = None
             for label, shield in variants:
+                if teacher == "random" and shield is None:
+                    continue  # random moves without a shield collide: no reference row
                 r = run_row(args, teacher, agvs, shield)
-                if alone is None:
+                if shield is None:
                     alone = r["action_length"]
                 vs = r["action_length"] / alone - 1 if alone and not math.isnan(alone) else math.nan
                 rows.append(

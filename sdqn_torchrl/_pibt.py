@@ -97,6 +97,7 @@ def pibt_step(
     proposal=None,
     planned=None,
     proposal_zones=True,
+    keep_agents=True,
 ):  # pragma: no cover - compiled
     """One PIBT step for ``N`` envs of ``A`` agents; returns the actions int64 ``[N, A]``.
 
@@ -121,6 +122,8 @@ def pibt_step(
         planned: bool ``[N]``, filled with whether PIBT planned (part of) the env, or ``None``.
         proposal_zones: with ``minimal``, a proposal must keep rule (b) to be executed
             unchanged; ``False``: only PIBT's own moves keep it.
+        keep_agents: with ``minimal``, keep the agents whose proposal holds in an env whose
+            joint proposal is unsafe (``False``: PIBT plans that env whole).
     """
     n_envs, n_agents = cell.shape
     size = passable.shape[1]
@@ -287,7 +290,7 @@ def pibt_step(
             for i in range(n_agents):
                 clean = clean and fixed[i]
             if not clean:
-                if has_top:
+                if has_top or not keep_agents:
                     # a stalled agent: PIBT plans the whole env (its completeness argument)
                     for i in range(n_agents):
                         fixed[i] = False
@@ -468,6 +471,7 @@ class PIBTPlanner:
         stall_fallback: int | None = None,
         minimal: bool = False,
         proposal_zones: bool = True,
+        keep_agents: bool = True,
     ) -> torch.Tensor:
         """Actions int64 ``[*B, A]`` on ``position``'s device.
 
@@ -491,6 +495,8 @@ class PIBTPlanner:
             minimal: minimal intervention (see :func:`pibt_step`): execute a joint proposal
                 that is already safe, plan only where it is not.
             proposal_zones: with ``minimal``, whether a proposal must keep rule (b) too.
+            keep_agents: with ``minimal``, whether agents whose proposal holds are kept when
+                their env's joint proposal is unsafe (else PIBT plans that env whole).
         """
         lead = position.shape[:-2]
         n_agents = position.shape[-2]
@@ -575,6 +581,7 @@ class PIBTPlanner:
             proposal,
             planned,
             bool(proposal_zones),
+            bool(keep_agents),
         )
         self.last_top = top
         self.last_proposal = proposal

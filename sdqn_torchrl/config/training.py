@@ -47,7 +47,7 @@ class EvalConfig:
     pibt_mode: str = "minimal"
     # with safety_fallback=pibt: an agent whose distance-to-go has not improved for this many
     # steps uses PIBT's distance order and top priority until its next goal (null: off)
-    pibt_stall_fallback: int | None = 32
+    pibt_stall_fallback: int | None = 16
     # with pibt_mode=minimal: a proposal must also keep the dead-end-zone rule to be executed
     # unchanged (false: only PIBT's own moves keep it; no completeness argument then)
     pibt_strict_zones: bool = True

@@ -34,7 +34,7 @@ def pibt_options(cfg: Any) -> dict:
     ev = cfg.eval
     return {
         "pibt_mode": getattr(ev, "pibt_mode", "minimal"),
-        "pibt_stall_fallback": getattr(ev, "pibt_stall_fallback", 32),
+        "pibt_stall_fallback": getattr(ev, "pibt_stall_fallback", 16),
         "pibt_strict_zones": bool(getattr(ev, "pibt_strict_zones", True)),
     }
 

@@ -66,7 +66,14 @@ class SafetyFilter(Transform):
       env with the stalled agents at top priority. This is PIBT's progress argument (the top
       agent moves along a shortest path, pushing the others), so jobs still finish; unlike a
       trigger on the steps since the last goal, a stall does not fire on a long leg that
-      makes progress, so it leaves good plans alone.
+      makes progress, so it leaves good plans alone. K trades the two: a smaller K rescues a
+      weak policy sooner, a larger one leaves a planner's deliberate waits alone; the default
+      (16) does not fire on PIBT's own plans on ``paper`` (``results/teacher_behind_shield.md``).
+
+    Rule (b) is what a plan that is safe by other means may break: token passing's
+    reservations put several loaded AGVs in a station zone without any risk, and stopping them
+    costs it much of its lead. ``pibt_strict_zones=False`` trusts such proposals, at the price
+    of the completeness argument (weak policies then fill zones and deadlock head-on).
 
     ``pibt_mode="replan"`` is the earlier behaviour: PIBT plans every agent every step with the
     preferences as candidate orders (with distance preferences it is PIBT itself).
@@ -167,7 +174,7 @@ class SafetyFilter(Transform):
         pibt_age_fallback: int | None = None,
         pibt_seed: int = 0,
         pibt_mode: str = "minimal",
-        pibt_stall_fallback: int | None = 32,
+        pibt_stall_fallback: int | None = 16,
         pibt_strict_zones: bool = True,
         layout=None,
         pibt_keys: dict[str, NestedKey] | None = None,
@@ -427,5 +434,7 @@ class SafetyFilter(Transform):
         return (
             f"{type(self).__name__}(action_key={self.action_key}, "
             f"action_mask_key={self.action_mask_key}, stay_action={self.stay_action}, "
-            f"fallback={self.fallback!r})"
+            f"fallback={self.fallback!r}"
+            + (f", pibt_mode={self.pibt_mode!r}" if self.fallback == "pibt" else "")
+            + ")"
         )
