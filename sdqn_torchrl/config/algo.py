@@ -40,6 +40,7 @@ __all__ = [
     "LossFunction",
     "TargetUpdate",
     "DaggerShield",
+    "ShieldAction",
     "check_algo",
 ]
 
@@ -81,6 +82,19 @@ class DaggerShield(StrEnum):
     stay = "stay"
     best_safe = "best_safe"
     pibt = "pibt"
+
+
+class ShieldAction(StrEnum):
+    """What the replay stores as the action of a shielded transition (``algo.shield_action``).
+
+    ``executed``: the action the shield let happen, so ``Q(s, a)`` is the value of executing
+    ``a`` and the TD target is ordinary Q-learning on the transitions the env really made.
+    ``proposal``: the network's own choice (pair it with ``algo.override_penalty``, so that a
+    proposal the shield changes is worth less).
+    """
+
+    executed = "executed"
+    proposal = "proposal"
 
 
 @dataclass
@@ -141,6 +155,15 @@ class DDQNConfig(AlgoConfig):
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_frames: int = 60_000
+    # shielded RL: the training env executes every joint action through this shield (a
+    # SafetyFilter fallback; "pibt": the CS-PIBT shield with the network's action values as
+    # preferences and eval.pibt_age_fallback), so training jobs finish whatever the network
+    # proposes; epsilon-greedy's random action is put first in the preference order
+    shield: DaggerShield = DaggerShield.none
+    shield_action: ShieldAction = ShieldAction.executed  # what the replay stores (see enum)
+    override_penalty: float = 0.0  # reward minus this per agent-step the shield overrides
+    # reward minus this per busy-AGV action (the paper's action length as a cost); 0: off
+    step_cost: float = 0.0
     # expert guidance: true only with algo=ddqn_guided (its keys; check_algo refuses it here)
     guided: bool = False
     # weights to start from: a policy file, or a run directory (its policy_best.pt when present,

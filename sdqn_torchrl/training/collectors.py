@@ -79,12 +79,12 @@ def worker_seeds(seed: int, num_workers: int) -> list[int]:
 def _env_factory(cfg: Any, seed: int, device: str):
     # a picklable constructor: workers build their env from the (plain) config
     from sdqn_torchrl.training.allocator import configure_allocator
-    from sdqn_torchrl.training.env_factory import make_env
+    from sdqn_torchrl.training.env_factory import make_train_env
 
     # runs in the worker's process: its malloc settings are its own
     configure_allocator(getattr(cfg, "allocator", "auto"))
 
-    return make_env(cfg, cfg.env.num_envs, seed=seed, device=device)
+    return make_train_env(cfg, cfg.env.num_envs, seed=seed, device=device)
 
 
 def _plain_config(cfg: Any) -> Any:
@@ -177,9 +177,9 @@ def make_collector(
     )
     if kind == "single":
         if env is None:
-            from sdqn_torchrl.training.env_factory import make_env
+            from sdqn_torchrl.training.env_factory import make_train_env
 
-            env = make_env(cfg, cfg.env.num_envs, seed=seed, device=device)
+            env = make_train_env(cfg, cfg.env.num_envs, seed=seed, device=device)
         collector = Collector(
             env,
             policy,

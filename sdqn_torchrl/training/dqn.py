@@ -53,8 +53,13 @@ from sdqn_torchrl.training.dqn_setup import (
     seed_everything,
     sync_target,
 )
-from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
-from sdqn_torchrl.training.exploration import BatchedEGreedyModule
+from sdqn_torchrl.training.env_factory import (
+    EXECUTED_ACTION,
+    make_eval_env,
+    make_train_env,
+    observation_channels,
+)
+from sdqn_torchrl.training.exploration import BatchedEGreedyModule, ChosenActionFirst
 from sdqn_torchrl.training.guided import ExpertLabeller, agents_to_samples
 from sdqn_torchrl.training.imitation import behaviour_cloning_step, margin_loss
 from sdqn_torchrl.training.inference import InferencePolicy
@@ -148,7 +153,7 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
     check_batch(cfg)
 
     # training jobs: the "train" stream of seed (never a validation or test job)
-    env = make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
+    env = make_train_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
     layout = env.base_env.layout
     num_actions = cfg.env.num_actions
     net = build_qnet(cfg, observation_channels(cfg), num_actions, layout.shape).to(device)
@@ -175,6 +180,16 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         action_key=("agents", "action"),
     ).to(device)
     modules: list[nn.Module] = [actor, egreedy]
+    shield = str(getattr(algo, "shield", "none"))
+    if shield == "pibt":
+        # the PIBT shield follows the action values: the explored action goes first
+        modules.append(ChosenActionFirst())
+    # shielded RL: the replay's action is what the shield executed, or the network's proposal
+    replay_action = (
+        EXECUTED_ACTION
+        if shield != "none" and str(getattr(algo, "shield_action", "executed")) == "executed"
+        else None
+    )
     if algo.guided:
         modules.append(ExpertLabeller(layout, teacher=algo.teacher, seed=cfg.seed, device=device))
     # collection runs without autograd bookkeeping at all (the collector only disables grad)
@@ -263,7 +278,9 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
                 run_state["frames"] += frames
                 run_state["episodes"] += int(batch.get(("next", "done")).sum())
                 egreedy.step(frames)
-                buffer.extend(agents_to_samples(batch, with_expert=algo.guided))
+                buffer.extend(
+                    agents_to_samples(batch, with_expert=algo.guided, executed_key=replay_action)
+                )
                 updated = len(buffer) >= algo.batch_size
                 for _ in range(algo.updates_per_batch if updated else 0):
                     loss_td = dqn_update(

@@ -17,8 +17,19 @@ from sdqn_torchrl.transforms import (
     StepsSinceGoal,
 )
 from sdqn_torchrl.transforms.encoding import FLEET_CHANNELS
+from sdqn_torchrl.transforms.step_cost import BusyStepCost, OverridePenalty
 
-__all__ = ["make_env", "make_eval_env", "observation_channels", "pibt_options"]
+__all__ = [
+    "EXECUTED_ACTION",
+    "make_env",
+    "make_eval_env",
+    "make_train_env",
+    "observation_channels",
+    "pibt_options",
+]
+
+#: where a training shield writes the action it executed (``SafetyFilter(executed_action_key=)``)
+EXECUTED_ACTION = ("agents", "executed_action")
 
 
 def pibt_options(cfg: Any) -> dict:
@@ -58,6 +69,9 @@ def make_env(
     safety_filter: bool = False,
     device: str | torch.device | None = None,
     max_steps: int | None = None,
+    shield: str = "none",
+    step_cost: float = 0.0,
+    override_penalty: float = 0.0,
 ) -> RowMergeTransformedEnv:
     """``RMFSEnv`` + ``CollisionAllowance`` + ``DistanceShaping`` + ``BinaryMapEncoder`` (+ filter).
 
@@ -71,6 +85,12 @@ def make_env(
         safety_filter: add :class:`SafetyFilter` (deployment).
         device: env device (default: ``cfg.device``).
         max_steps: override ``cfg.env.max_steps``.
+        shield: a training shield (``"stay"``, ``"best_safe"``, ``"pibt"``; ``"none"``: off):
+            a :class:`SafetyFilter` that writes its executed action to :data:`EXECUTED_ACTION`
+            (shielded RL, :func:`make_train_env`). Exclusive with ``safety_filter``.
+        step_cost: :class:`BusyStepCost` of each busy-AGV action (0: off).
+        override_penalty: :class:`OverridePenalty` per overridden agent-step (0: off; needs a
+            shield).
 
     Examples:
         >>> from sdqn_torchrl.config import TrainConfig
@@ -93,6 +113,34 @@ def make_env(
         seed=seed,
     )
     transforms = []
+    shield = str(shield)
+    if shield != "none":
+        if cfg.env.num_actions != 5:
+            raise ValueError(
+                f"a training shield (algo.shield={shield}) executes 'stay' when it changes a "
+                f"move, so the network needs it: set env.num_actions=5 (got "
+                f"{cfg.env.num_actions})."
+            )
+        if safety_filter:
+            raise ValueError(
+                "make_env: pass either safety_filter=True (the evaluation filter) or a training "
+                f"shield={shield!r}, not both."
+            )
+        transforms.append(
+            SafetyFilter(
+                fallback=shield,
+                pibt_age_fallback=cfg.eval.pibt_age_fallback,
+                pibt_seed=seed,
+                layout=base.layout,
+                executed_action_key=EXECUTED_ACTION,
+                **(pibt_options(cfg) if shield == "pibt" else {}),
+            )
+        )
+    elif override_penalty:
+        raise ValueError(
+            "algo.override_penalty needs a training shield: set algo.shield=pibt (or stay, "
+            "best_safe), or algo.override_penalty=0."
+        )
     if safety_filter:
         transforms.append(
             SafetyFilter(
@@ -127,6 +175,10 @@ def make_env(
                 distance_fields=fields,
             )
         )
+    if step_cost:
+        transforms.append(BusyStepCost(step_cost))
+    if override_penalty:
+        transforms.append(OverridePenalty(override_penalty))
     fleet = {name: bool(getattr(cfg.encoder, name, False)) for name in FLEET_CHANNELS}
     if fleet["higher_priority"] or "higher_priority" in cfg.encoder.channels:
         transforms.append(StepsSinceGoal())  # the priority plane's per-agent age
@@ -141,6 +193,34 @@ def make_env(
     )
     # row-wise partial-reset merges: the collision limit resets some warehouse almost every step
     return RowMergeTransformedEnv(base, Compose(*transforms))
+
+
+def make_train_env(
+    cfg: Any, batch_size: int, seed: int, *, device: str | torch.device | None = None
+) -> RowMergeTransformedEnv:
+    """The training env of a DQN run: :func:`make_env` with the run's training shield and
+    reward terms (``algo.shield``, ``algo.step_cost``, ``algo.override_penalty``; algorithms
+    without these keys get none).
+
+    Examples:
+        >>> from sdqn_torchrl.config import TrainConfig
+        >>> cfg = TrainConfig()
+        >>> cfg.env.num_agvs, cfg.algo.shield, cfg.algo.step_cost = 4, "pibt", 0.01
+        >>> env = make_train_env(cfg, batch_size=2, seed=0)
+        >>> td = env.rollout(3)
+        >>> td["next", "agents", "executed_action"].shape
+        torch.Size([2, 3, 4])
+    """
+    algo = cfg.algo
+    return make_env(
+        cfg,
+        batch_size,
+        seed,
+        device=device,
+        shield=str(getattr(algo, "shield", "none")),
+        step_cost=float(getattr(algo, "step_cost", 0.0)),
+        override_penalty=float(getattr(algo, "override_penalty", 0.0)),
+    )
 
 
 def make_eval_env(

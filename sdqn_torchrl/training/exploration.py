@@ -1,12 +1,16 @@
-"""Epsilon-greedy exploration whose annealing step costs O(1) tensor ops per batch."""
+"""Epsilon-greedy exploration whose annealing step costs O(1) tensor ops per batch, and the
+module that hands an explored action to a preference-ordered shield."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.modules import EGreedyModule
 
-__all__ = ["BatchedEGreedyModule"]
+__all__ = ["BatchedEGreedyModule", "ChosenActionFirst"]
 
 
 class BatchedEGreedyModule(EGreedyModule):
@@ -52,3 +56,48 @@ class BatchedEGreedyModule(EGreedyModule):
             eps = new
         with torch.no_grad():
             self.eps.fill_(float(eps))
+
+
+class ChosenActionFirst(TensorDictModuleBase):
+    """Puts each agent's chosen action at the top of its action values, the order kept below.
+
+    A PIBT shield (``SafetyFilter(fallback="pibt")``) takes the policy's action values as each
+    agent's preference order, not the action entry. After epsilon-greedy exploration this
+    module makes the explored action the agent's first preference, so the shield executes
+    exploration too; the other actions keep the network's order behind it. Greedy actions are
+    already on top, so those values are unchanged.
+
+    Args:
+        action_key: the chosen action (int64 ``[*B, A]``).
+        action_value_key: the values it reorders (``[*B, A, K]``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict(
+        ...     {("agents", "action"): torch.tensor([[2]]),
+        ...      ("agents", "action_value"): torch.tensor([[[0.5, 0.1, -1.0]]])},
+        ...     batch_size=[1],
+        ... )
+        >>> ChosenActionFirst()(td)["agents", "action_value"].argmax(-1)
+        tensor([[2]])
+    """
+
+    def __init__(
+        self,
+        action_key: NestedKey = ("agents", "action"),
+        action_value_key: NestedKey = ("agents", "action_value"),
+    ) -> None:
+        super().__init__()
+        self.action_key = unravel_key(action_key)
+        self.action_value_key = unravel_key(action_value_key)
+        self.in_keys = [self.action_key, self.action_value_key]
+        self.out_keys = [self.action_value_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        values = tensordict.get(self.action_value_key)
+        action = tensordict.get(self.action_key)
+        top = values.max(-1, keepdim=True).values + 1.0
+        chosen = torch.nn.functional.one_hot(action, values.shape[-1]).bool()
+        tensordict.set(self.action_value_key, torch.where(chosen, top, values))
+        return tensordict

@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
 
 from sdqn_torchrl._moves import action_deltas
 from sdqn_torchrl.envs import PHASE_IDLE
@@ -190,20 +191,38 @@ class ExpertLabeller(TensorDictModuleBase):
         return moves.scatter(-1, expert.unsqueeze(-1), True)
 
 
-def agents_to_samples(batch: TensorDictBase, with_expert: bool = False) -> TensorDict:
+def agents_to_samples(
+    batch: TensorDictBase,
+    with_expert: bool = False,
+    executed_key: NestedKey | None = None,
+) -> TensorDict:
     """One sample per AGV-transition: flatten ``[*B, A]`` into the batch, drop idle agents.
 
     The output has flat keys ``observation``, ``action`` (and ``expert_action``,
     ``expert_moves``) and ``("next", "observation" | "reward" | "done" | "terminated")``, the
     defaults of :class:`~torchrl.objectives.DQNLoss`. Leg ends are terminal
     (``("agents", "terminated")``).
+
+    ``executed_key``: shielded training. ``None`` keeps the policy's action (the proposal:
+    what the collector records under ``("agents", "action")``); a key of the step's ``"next"``
+    (a shield's ``executed_action_key``, e.g. ``("agents", "executed_action")``) stores the
+    action the shield executed instead, so the TD target ``r + gamma * max Q(s')`` is
+    attached to the action that produced ``s'``.
     """
     agents = batch.get("agents")
     nxt = batch.get("next").get("agents")
     keep = agents.get("phase").reshape(-1) != PHASE_IDLE  # idle agents carry no task signal
+    action = agents.get("action")
+    if executed_key is not None:
+        action = batch.get("next").get(executed_key, None)
+        if action is None:
+            raise KeyError(
+                f"agents_to_samples: no ('next', {executed_key!r}) in the batch: the training "
+                "env needs a SafetyFilter with executed_action_key set (make_train_env does it)."
+            )
     out = {
         "observation": agents.get("observation"),
-        "action": agents.get("action"),
+        "action": action,
         ("next", "observation"): nxt.get("observation"),
         ("next", "reward"): nxt.get("reward"),
         ("next", "done"): nxt.get("done"),

@@ -1,0 +1,121 @@
+"""Reward terms of shielded training: a cost per busy-AGV action, a penalty per shield override."""
+
+from __future__ import annotations
+
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.envs.transforms import Transform
+
+from sdqn_torchrl._phases import PHASE_IDLE
+
+__all__ = ["BusyStepCost", "OverridePenalty"]
+
+
+class BusyStepCost(Transform):
+    """Subtracts ``cost`` from the reward of every agent that has a task during the step.
+
+    The paper's "action length" is the number of actions summed over the AGVs that have a task
+    (idle AGVs do not count). Charging each such action ``cost`` while a finished leg pays the
+    env's goal reward makes the return of a leg ``goal_reward - cost * (its length)``: an agent
+    maximises it by finishing its legs in fewer actions, waits included, which is the metric.
+    Busy means ``phase != idle`` at time ``t`` (read from the step's input, before the step).
+
+    Args:
+        cost: the charge per busy-agent step (>= 0).
+        reward_key: per-agent reward in ``"next"`` (``[*B, A, 1]``).
+        phase_key: per-agent task phase at time ``t`` (``[*B, A]``).
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from sdqn_torchrl.envs import RMFSEnv
+        >>> env = TransformedEnv(RMFSEnv(num_agvs=2, batch_size=[3], seed=0), BusyStepCost(0.01))
+        >>> td = env.rollout(5)
+        >>> bool((td["next", "agents", "reward"] <= 1.0 - 0.01 + 1e-6).all())
+        True
+    """
+
+    def __init__(
+        self,
+        cost: float,
+        reward_key: NestedKey = ("agents", "reward"),
+        phase_key: NestedKey = ("agents", "phase"),
+    ) -> None:
+        if not cost >= 0:
+            raise ValueError(f"BusyStepCost: cost must be >= 0, got {cost}.")
+        super().__init__(in_keys=[], out_keys=[])
+        self.cost = float(cost)
+        self.reward_key = unravel_key(reward_key)
+        self.phase_key = unravel_key(phase_key)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        reward = next_tensordict.get(self.reward_key)
+        busy = tensordict.get(self.phase_key) != PHASE_IDLE
+        charge = busy.reshape(reward.shape).to(reward.dtype) * self.cost
+        next_tensordict.set(self.reward_key, reward - charge)
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(cost={self.cost})"
+
+
+class OverridePenalty(Transform):
+    """Subtracts ``penalty`` from the reward of every agent whose move a shield changed.
+
+    Goes after a :class:`~sdqn_torchrl.transforms.SafetyFilter` in the same ``Compose``: it reads
+    the filter's per-agent override flag of the step (``override_key`` in ``"next"``). With a
+    replay that stores the network's *proposal*, the penalty teaches the network to propose
+    moves the shield accepts (Alshiekh et al., "Safe Reinforcement Learning via Shielding",
+    AAAI 2018).
+
+    Args:
+        penalty: the charge per overridden agent-step (>= 0).
+        reward_key: per-agent reward in ``"next"`` (``[*B, A, 1]``).
+        override_key: the shield's per-agent flags in ``"next"`` (bool ``[*B, A, 1]``).
+
+    Examples:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from sdqn_torchrl.envs import RMFSEnv
+        >>> from sdqn_torchrl.transforms import SafetyFilter
+        >>> env = TransformedEnv(
+        ...     RMFSEnv(num_agvs=8, batch_size=[4], seed=0),
+        ...     Compose(SafetyFilter(), OverridePenalty(0.5)),
+        ... )
+        >>> td = env.rollout(20)
+        >>> overridden = td["next", "agents", "safety_override"]
+        >>> bool((td["next", "agents", "reward"][overridden] <= 0.5).all())
+        True
+    """
+
+    def __init__(
+        self,
+        penalty: float,
+        reward_key: NestedKey = ("agents", "reward"),
+        override_key: NestedKey = ("agents", "safety_override"),
+    ) -> None:
+        if not penalty >= 0:
+            raise ValueError(f"OverridePenalty: penalty must be >= 0, got {penalty}.")
+        super().__init__(in_keys=[], out_keys=[])
+        self.penalty = float(penalty)
+        self.reward_key = unravel_key(reward_key)
+        self.override_key = unravel_key(override_key)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        override = next_tensordict.get(self.override_key, None)
+        if override is None:
+            raise KeyError(
+                f"OverridePenalty: no {self.override_key!r} in the step's output; put a "
+                "SafetyFilter before it in the same Compose (or set override_key=)."
+            )
+        reward = next_tensordict.get(self.reward_key)
+        charge = override.reshape(reward.shape).to(reward.dtype) * self.penalty
+        next_tensordict.set(self.reward_key, reward - charge)
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(penalty={self.penalty})"
