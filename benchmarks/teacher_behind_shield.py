@@ -6,7 +6,8 @@ same fresh jobs (one env batch, job seed ``--job-seed``), rows:
 * the teacher alone (no shield);
 * the teacher's own actions as the top preference behind ``SafetyFilter(fallback="pibt")`` in
   its default minimal-intervention mode (what a perfect imitator of the teacher gets);
-* the same with ``pibt_strict_zones=False`` (a collision-free proposal may fill a dead-end zone);
+* the same with ``pibt_strict_zones=False`` (a collision-free proposal may fill a dead-end zone)
+  and with ``pibt_strict_zones="after_stall"`` (trusted until an agent of the env stalls);
 * for reference, the same behind the previous behaviour (``pibt_mode="replan"``: PIBT plans every
   step, with the age fallback ``--old-age``), unless ``--no-old``.
 
@@ -122,6 +123,10 @@ def main(argv: list[str] | None = None) -> None:
         (
             "behind shield (minimal, zones for PIBT only)",
             {"pibt_stall_fallback": args.stall, "pibt_strict_zones": False},
+        ),
+        (
+            "behind shield (minimal, zones after a stall)",
+            {"pibt_stall_fallback": args.stall, "pibt_strict_zones": "after_stall"},
         ),
     ]
     if not args.no_old:

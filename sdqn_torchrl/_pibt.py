@@ -96,7 +96,7 @@ def pibt_step(
     minimal=False,
     proposal=None,
     planned=None,
-    proposal_zones=True,
+    proposal_zones=None,
     keep_agents=True,
 ):  # pragma: no cover - compiled
     """One PIBT step for ``N`` envs of ``A`` agents; returns the actions int64 ``[N, A]``.
@@ -120,8 +120,9 @@ def pibt_step(
             preference (idle agents included; ``top`` agents' preference, not their distance
             order), or ``None``.
         planned: bool ``[N]``, filled with whether PIBT planned (part of) the env, or ``None``.
-        proposal_zones: with ``minimal``, a proposal must keep rule (b) to be executed
-            unchanged; ``False``: only PIBT's own moves keep it.
+        proposal_zones: bool ``[N]``: with ``minimal``, whether env ``n``'s proposal must keep
+            rule (b) to be executed unchanged (``False``: only PIBT's own moves keep it);
+            ``None``: everywhere.
         keep_agents: with ``minimal``, keep the agents whose proposal holds in an env whose
             joint proposal is unsafe (``False``: PIBT plans that env whole).
     """
@@ -270,7 +271,8 @@ def pibt_step(
                 fixed[i] = prop[i] == STAY or moving[i]
             # rule (b) on the proposals: a loaded AGV enters no zone that holds or gets another
             for i in range(n_agents):
-                if proposal_zones and fixed[i] and prop[i] != STAY and loaded[n, i]:
+                strict = proposal_zones is None or proposal_zones[n]
+                if strict and fixed[i] and prop[i] != STAY and loaded[n, i]:
                     z = zone[want[i]]
                     if z >= 0 and z != my_zone[i]:
                         if zone_count[z] > 0:
@@ -444,6 +446,7 @@ class PIBTPlanner:
         a = self._shape[1]
         self.elapsed[rows] = 0
         self.stalled[rows] = 0
+        self.distrust[rows] = False
         self.latched[rows] = False
         self.best[rows] = np.iinfo(np.int64).max
         self.offset[rows] = self._gen.random((k, a))
@@ -470,7 +473,7 @@ class PIBTPlanner:
         age_fallback: int | None = None,
         stall_fallback: int | None = None,
         minimal: bool = False,
-        proposal_zones: bool = True,
+        proposal_zones: bool | str = True,
         keep_agents: bool = True,
     ) -> torch.Tensor:
         """Actions int64 ``[*B, A]`` on ``position``'s device.
@@ -494,7 +497,9 @@ class PIBTPlanner:
                 top priority until their next goal (a stall, not a long leg, triggers it).
             minimal: minimal intervention (see :func:`pibt_step`): execute a joint proposal
                 that is already safe, plan only where it is not.
-            proposal_zones: with ``minimal``, whether a proposal must keep rule (b) too.
+            proposal_zones: with ``minimal``, whether a proposal must keep rule (b) too
+                (``True``/``False``), or ``"after_stall"``: only in envs where an agent has
+                stalled (``stall_fallback``) since the job started.
             keep_agents: with ``minimal``, whether agents whose proposal holds are kept when
                 their env's joint proposal is unsafe (else PIBT plans that env whole).
         """
@@ -516,6 +521,7 @@ class PIBTPlanner:
             self.stalled = np.zeros((n_envs, n_agents), dtype=np.int64)
             self.best = np.zeros((n_envs, n_agents), dtype=np.int64)
             self.latched = np.zeros((n_envs, n_agents), dtype=np.bool_)
+            self.distrust = np.zeros(n_envs, dtype=np.bool_)
             self.offset = np.zeros((n_envs, n_agents), dtype=np.float64)
             self.rng = np.zeros(n_envs, dtype=np.uint64)
             self._restart(np.arange(n_envs))
@@ -558,6 +564,15 @@ class PIBTPlanner:
             top |= self.latched
         top &= ~idle
         use = use & ~top
+        if proposal_zones == "after_stall":
+            self.distrust |= self.latched.any(-1)
+            zones_per_env = self.distrust.copy()
+        elif isinstance(proposal_zones, bool | np.bool_):
+            zones_per_env = np.full(n_envs, bool(proposal_zones), dtype=np.bool_)
+        else:
+            raise ValueError(
+                f"proposal_zones must be True, False or 'after_stall', got {proposal_zones!r}"
+            )
         proposal = np.full((n_envs, n_agents), STAY, dtype=np.int64)
         planned = np.ones(n_envs, dtype=np.bool_)
         t = self.tables
@@ -580,7 +595,7 @@ class PIBTPlanner:
             bool(minimal),
             proposal,
             planned,
-            bool(proposal_zones),
+            zones_per_env,
             bool(keep_agents),
         )
         self.last_top = top

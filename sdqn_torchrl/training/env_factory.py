@@ -35,7 +35,7 @@ def pibt_options(cfg: Any) -> dict:
     return {
         "pibt_mode": getattr(ev, "pibt_mode", "minimal"),
         "pibt_stall_fallback": getattr(ev, "pibt_stall_fallback", 16),
-        "pibt_strict_zones": bool(getattr(ev, "pibt_strict_zones", True)),
+        "pibt_strict_zones": getattr(ev, "pibt_strict_zones", True),
     }
 
 

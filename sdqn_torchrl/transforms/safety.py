@@ -121,11 +121,14 @@ class SafetyFilter(Transform):
             distance order and gets top priority until its next goal. ``None``: off (then
             nothing guarantees progress in ``"minimal"`` mode: a fleet that always stays is
             safe, and is left alone).
-        pibt_strict_zones: with ``pibt_mode="minimal"``: a proposal is executed unchanged only
-            if it also keeps the dead-end-zone rule (default). ``False``: only PIBT's own moves
-            keep it, a collision-free proposal that fills a zone is trusted; this keeps plans
-            that are safe by other means (token passing's reservations) but loses the
-            completeness argument: with random preferences jobs then deadlock.
+        pibt_strict_zones: with ``pibt_mode="minimal"``: ``True`` (default): a proposal is
+            executed unchanged only if it also keeps the dead-end-zone rule. ``False``: only
+            PIBT's own moves keep it, a collision-free proposal that fills a zone is trusted;
+            this keeps plans that are safe by other means (token passing's reservations) but
+            loses the completeness argument: weak policies fill zones and deadlock.
+            ``"after_stall"``: trusted until an agent of the env stalls (stall fallback), strict
+            for the rest of the job; a planner that never stalls is left alone, but a zone
+            filled before the first stall can still deadlock (no completeness argument).
         pibt_seed: seed of the shield's priority offsets and tie breaks.
         layout: the :class:`~sdqn_torchrl.envs.WarehouseLayout` for ``fallback="pibt"``
             (default: the parent env's ``layout``).
@@ -175,7 +178,7 @@ class SafetyFilter(Transform):
         pibt_seed: int = 0,
         pibt_mode: str = "minimal",
         pibt_stall_fallback: int | None = 16,
-        pibt_strict_zones: bool = True,
+        pibt_strict_zones: bool | str = True,
         layout=None,
         pibt_keys: dict[str, NestedKey] | None = None,
     ) -> None:
@@ -197,7 +200,12 @@ class SafetyFilter(Transform):
             )
         self.fallback = fallback
         self.pibt_mode = pibt_mode
-        self.pibt_strict_zones = bool(pibt_strict_zones)
+        if pibt_strict_zones not in (True, False, "after_stall"):
+            raise ValueError(
+                f"SafetyFilter: pibt_strict_zones must be True, False or 'after_stall', got "
+                f"{pibt_strict_zones!r}."
+            )
+        self.pibt_strict_zones = pibt_strict_zones
         self.pibt_age_fallback = None if pibt_age_fallback is None else int(pibt_age_fallback)
         self.pibt_stall_fallback = None if pibt_stall_fallback is None else int(pibt_stall_fallback)
         self.pibt_seed = int(pibt_seed)

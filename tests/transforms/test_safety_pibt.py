@@ -166,6 +166,8 @@ def test_pibt_fallback_without_values_follows_the_chosen_action_and_stop_stays_d
         SafetyFilter(fallback="pibt", pibt_stall_fallback=-1)
     with pytest.raises(ValueError, match="pibt_mode"):
         SafetyFilter(fallback="pibt", pibt_mode="always")
+    with pytest.raises(ValueError, match="pibt_strict_zones"):
+        SafetyFilter(fallback="pibt", pibt_strict_zones="sometimes")
     with pytest.raises(ValueError, match="unknown pibt_keys"):
         SafetyFilter(fallback="pibt", pibt_keys={"tgt": "x"})
 
