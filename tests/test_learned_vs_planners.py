@@ -1,0 +1,81 @@
+"""``benchmarks/learned_vs_planners.py``: its rows run the same jobs, its errors name the folder.
+
+Planner rows only (no network is loaded), one job, a short step cap: a few seconds.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "learned_vs_planners.py"
+
+
+@pytest.fixture(scope="module")
+def script():
+    spec = importlib.util.spec_from_file_location("learned_vs_planners", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses resolve their annotations through it
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(spec.name, None)
+
+
+def test_planner_rows_share_the_jobs(script, tmp_path):
+    out = tmp_path / "table.md"
+    rows = script.main(
+        ["--agvs", "2", "--jobs", "1", "--max-steps", "40", "--policies", "pibt", "token_passing",
+         "--out", str(out)]
+    )  # fmt: skip
+    assert [(r["policy"], r["shield"]) for r in rows] == [
+        ("pibt", "none"),
+        ("token_passing", "none"),
+    ]
+    # the same jobs: one job stream, one env seed, the same pod orders
+    assert len({r["jobs_fingerprint"] for r in rows}) == 1
+    assert len({json.dumps(r["job_stream"]) for r in rows}) == 1
+    assert rows[0]["job_stream"]["test_seed"] == 54321  # the config's eval.test_seed
+    assert all(r["steps"] == 40 and r["jobs"] == 1 for r in rows)
+    assert all(r["collisions"] == 0 for r in rows)
+    text = out.read_text()
+    assert text.startswith("# Learned fleets vs planners")
+    assert "Command: `python benchmarks/learned_vs_planners.py --agvs 2" in text
+    assert "CPU: " in text and "load average" in text
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| AGVs | policy |"))
+    table = [line for line in lines[start:] if line.startswith("| 2 | ")]
+    assert [line.split(" | ")[1] for line in table] == ["pibt", "token_passing"]
+    fingerprint = rows[0]["jobs_fingerprint"]
+    assert all(f"1 ({fingerprint})" in line for line in table)
+    saved = json.loads(out.with_suffix(".json").read_text())
+    assert [r["policy"] for r in saved["rows"]] == ["pibt", "token_passing"]
+
+
+def test_job_seed_changes_the_jobs(script, tmp_path):
+    rows = script.main(
+        ["--agvs", "2", "--jobs", "1", "--max-steps", "2", "--policies", "pibt", "--job-seed", "7",
+         "--out", str(tmp_path / "t.md")]
+    )  # fmt: skip
+    default = script.main(
+        ["--agvs", "2", "--jobs", "1", "--max-steps", "2", "--policies", "pibt",
+         "--out", str(tmp_path / "d.md")]
+    )  # fmt: skip
+    assert rows[0]["job_stream"]["test_seed"] == 7
+    assert rows[0]["jobs_fingerprint"] != default[0]["jobs_fingerprint"]
+
+
+def test_missing_network_names_the_folder(script, tmp_path):
+    empty = tmp_path / "no_run"
+    empty.mkdir()
+    with pytest.raises(SystemExit, match="no_run") as err:
+        script.main(["--agvs", "2", "--policies", "ann", "snn", "--source", f"2={empty}",
+                     "--out", str(tmp_path / "x.md")])  # fmt: skip
+    message = str(err.value)
+    assert "policy.pt" in message and "snn.json" in message
+    assert not (tmp_path / "x.md").exists()  # nothing ran
