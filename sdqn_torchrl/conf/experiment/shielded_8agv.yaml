@@ -32,7 +32,7 @@ algo:
   init_random_frames: 4096
   buffer_size: 200000
   batch_size: 128
-  updates_per_batch: 4  # frames are cheap behind the shield; the updates are the learning
+  updates_per_batch: 1  # the learner's update is the bottleneck of a CPU run
   lr: 5.0e-4
   gamma: 0.95
   eps_start: 1.0
@@ -44,6 +44,7 @@ eval:
   max_steps: 8000
   safety_filter: true
   safety_fallback: pibt
+  pibt_mode: replan  # PIBT plans every step: complete for every network measured
   pibt_stall_fallback: 16  # a stalled AGV follows PIBT (progress guarantee)
 checkpoint_every_frames: 100000
 threads: 1
