@@ -20,8 +20,10 @@ from sdqn_torchrl.transforms import (
 def test_public_api():
     assert sorted(transforms.__all__) == [
         "BinaryMapEncoder",
+        "BusyStepCost",
         "CollisionAllowance",
         "DistanceShaping",
+        "OverridePenalty",
         "SafetyFilter",
         "StallLimit",
         "StepsSinceGoal",
