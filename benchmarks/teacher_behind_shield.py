@@ -1,7 +1,8 @@
 """A teacher's own actions behind the PIBT shield: does the shield keep a plan that is already good?
 
-For each planner usable as a teacher (``pibt``, ``token_passing``, ``shortest_path``), on the
-same fresh jobs (one env batch, job seed ``--job-seed``), rows:
+For each planner usable as a teacher (``pibt``, ``token_passing``, ``token_passing_zones``:
+token passing planning with the shield's dead-end-zone rule, ``shortest_path``), on the same
+fresh jobs (one env batch, job seed ``--job-seed``), rows:
 
 * the teacher alone (no shield);
 * the teacher's own actions as the top preference behind ``SafetyFilter(fallback="pibt")`` in
@@ -39,7 +40,7 @@ from sdqn_torchrl.evaluation import evaluate_policy
 from sdqn_torchrl.modules.planners import make_planner
 from sdqn_torchrl.transforms import SafetyFilter
 
-TEACHERS = ("pibt", "token_passing", "shortest_path", "random")
+TEACHERS = ("pibt", "token_passing", "token_passing_zones", "shortest_path", "random")
 
 
 class RandomPreferences(torch.nn.Module):

@@ -17,7 +17,7 @@ import numpy as np
 
 from sdqn_torchrl._moves import ACTION_DELTAS
 
-__all__ = ["INF", "PIBTTables"]
+__all__ = ["INF", "PIBTTables", "grid_zones"]
 
 INF = 1 << 30  # unreachable distance
 
@@ -76,6 +76,30 @@ class PIBTTables:
         distance = _distance_tables(passable, not_wall, targets, offsets)
         zone, num_zones = _dead_end_zones(passable[1], station_cells, wp)
         return cls(height, width, passable, target_index, distance, zone, num_zones, offsets)
+
+
+def grid_zones(layout) -> tuple[np.ndarray, int]:
+    """Rule (b)'s dead-end zones on the layout's own (unpadded) grid.
+
+    The same zones as :attr:`PIBTTables.zone` (same ids), for planners that index cells as
+    ``r * W + c`` (token passing reserves them per time step).
+
+    Args:
+        layout: a :class:`~sdqn_torchrl.envs.WarehouseLayout` (duck typed: ``shape``,
+            ``passable(loaded)``, ``station_cells``).
+
+    Returns:
+        ``(zone, num_zones)``: int64 ``[H * W]`` zone id per cell (-1 outside zones), and the
+        number of zones.
+    """
+    height, width = layout.shape
+    wp = width + 2
+    aisle = np.zeros((height + 2, wp), dtype=np.bool_)
+    aisle[1:-1, 1:-1] = np.asarray(layout.passable(True), dtype=np.bool_)
+    stations = np.asarray(layout.station_cells).reshape(-1, 2)
+    station_cells = (stations[:, 0] + 1) * wp + stations[:, 1] + 1
+    zone, num_zones = _dead_end_zones(aisle.reshape(-1), station_cells, wp)
+    return zone.reshape(height + 2, wp)[1:-1, 1:-1].reshape(-1).copy(), num_zones
 
 
 @numba.njit(cache=True)

@@ -187,7 +187,7 @@ class GuidedDDQNConfig(DDQNConfig):
     margin_weight: float = 0.0  # DQfD large-margin loss on expert samples (0: off)
     margin: float = 0.8
     # who labels the visited states: a name of training/guided.py's TEACHERS registry
-    # ("shortest_path", "pibt", or one registered there)
+    # ("shortest_path", "pibt", "token_passing", "token_passing_zones", or one registered there)
     teacher: str = "shortest_path"
     dagger_shield: DaggerShield = DaggerShield.none
     dagger_epsilon: float = 0.05  # random actions in the learner's DAgger rollouts

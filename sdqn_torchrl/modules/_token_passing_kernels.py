@@ -3,6 +3,13 @@
 Distance fields, safe parking cells and one token-passing step over the env batch: cooperative
 space-time A* against a reservation table, with numba (``cache=True``). No Python loop over
 environments or agents runs outside these kernels.
+
+With the dead-end-zone rule (``zone[c] >= 0`` for zone cells; all -1 turns it off) a second
+table reserves zones per time step for loaded plans: a loaded plan marks its zone at every step
+it is inside and at the step *before* it enters (the PIBT shield lets a loaded AGV enter a zone
+only if no other loaded AGV is in it at that step, so two visits need a free step between
+them), and a loaded AGV that holds its end cell inside a zone holds the zone. No two loaded
+plans mark one zone at one step, which is exactly rule (b) of :mod:`sdqn_torchrl._pibt`.
 """
 
 from __future__ import annotations
@@ -133,17 +140,41 @@ def _free_after(res_t, res_a, hold_from, hold_by, b, cell, agent, t, horizon):
     return last
 
 
+@numba.njit(cache=True, inline="always")
+def _zone_taken(zres_t, zres_a, zhold_from, zhold_by, b, z, agent, tau, horizon):
+    """Does another loaded plan (or hold) occupy zone ``z`` at step ``tau``?"""
+    s = tau % horizon
+    if zres_t[b, s, z] == tau and zres_a[b, s, z] != agent:
+        return True
+    return zhold_from[b, z] <= tau and zhold_by[b, z] != agent
+
+
+@numba.njit(cache=True)
+def _zone_free_after(zres_t, zres_a, zhold_from, zhold_by, b, z, agent, t, horizon):
+    """Last step ``>= t`` another loaded plan marks zone ``z`` (-1: none); ``INF`` if held."""
+    if zhold_from[b, z] < INF and zhold_by[b, z] != agent:
+        return INF
+    last = -1
+    for s in range(horizon):
+        tt = zres_t[b, s, z]
+        if tt >= t and zres_a[b, s, z] != agent and tt > last:
+            last = tt
+    return last
+
+
 @numba.njit(cache=True)
 def _search(
     b, agent, start, t, nseg, tg0, tg1, ld0, ld1, park_goal,
     nbr, passable, tindex, dist, res_t, res_a, hold_from, hold_by,
+    zone, zres_t, zres_a, zhold_from, zhold_by,
     seen, parent, stamp, heap_key, heap_val, max_expansions, path_out,
 ):  # fmt: skip
     """Earliest-arrival space-time A* for one agent; returns the path length (cells) or -1.
 
     Segments: ``nseg`` 1 (to ``tg0``) or 2 (to the waypoint ``tg0``, then ``tg1``); ``ld*``
     are the load flags of the segments (movement rules). ``park_goal`` (``[C]`` bool, or empty)
-    replaces the target by "any such cell" with a zero heuristic (parking).
+    replaces the target by "any such cell" with a zero heuristic (parking). Loaded moves keep
+    the zone reservations (``zone``, ``zres_*``, ``zhold_*``; see the module docstring).
     """
     horizon = res_t.shape[1]
     num_cells = nbr.shape[0]
@@ -154,6 +185,30 @@ def _search(
         last_goal = _free_after(res_t, res_a, hold_from, hold_by, b, final, agent, t, horizon)
         if last_goal >= INF:
             return -1
+    # a start inside a zone another loaded AGV occupies as well (a state no zone-aware plan
+    # leads to, e.g. after foreign moves): moves inside that zone are exempt, so it can leave
+    exempt = -1
+    z0 = zone[start]
+    if (
+        ld0 == 1
+        and z0 >= 0
+        and _zone_taken(zres_t, zres_a, zhold_from, zhold_by, b, z0, agent, t, horizon)
+    ):
+        exempt = z0
+    # a loaded plan that ends inside a zone holds it from then on: no other loaded plan may
+    # visit the zone later (the zone version of the end rule)
+    end_zone = -1
+    last_zone = -1
+    if not parking and (ld1 if nseg == 2 else ld0) == 1 and zone[final] >= 0:
+        end_zone = zone[final]
+        if end_zone == exempt:
+            end_zone = -1
+        else:
+            last_zone = _zone_free_after(
+                zres_t, zres_a, zhold_from, zhold_by, b, end_zone, agent, t, horizon
+            )
+            if last_zone >= INF:
+                return -1
     between = 0  # waypoint -> final distance, added to the first segment's heuristic
     if nseg == 2:
         between = dist[ld1, tindex[tg1], tg0]
@@ -210,6 +265,18 @@ def _search(
                 other = res_a[b, s1, c2]
                 if other != agent and res_t[b, s2, c] == tau2 and res_a[b, s2, c] == other:
                     continue
+            if ld == 1:
+                z2 = zone[c2]
+                if z2 >= 0 and z2 != exempt:
+                    # rule (b): the zone is ours at tau2, and at tau too when entering it
+                    if _zone_taken(
+                        zres_t, zres_a, zhold_from, zhold_by, b, z2, agent, tau2, horizon
+                    ):
+                        continue
+                    if zone[c] != z2 and _zone_taken(
+                        zres_t, zres_a, zhold_from, zhold_by, b, z2, agent, tau, horizon
+                    ):
+                        continue
             if parking and park_goal[c2] and a != STAY:
                 last = _free_after(res_t, res_a, hold_from, hold_by, b, c2, agent, t, horizon)
                 goal = last < tau2
@@ -218,6 +285,8 @@ def _search(
             if goal:
                 if not parking and tau2 <= last_goal:
                     continue  # someone passes the goal later: arriving now would block them
+                if end_zone >= 0 and tau2 <= last_zone:
+                    continue  # another loaded plan visits the goal's zone later
                 # reconstruct: c2 <- c <- parents
                 length = rel + 2
                 path_out[rel + 1] = c2
@@ -250,9 +319,14 @@ def _search(
 
 
 @numba.njit(cache=True)
-def _reset_env(b, t, pos, res_t, hold_from, hold_by, p_len, hold_cell, retired):
+def _reset_env(
+    b, t, pos, loaded, zone, res_t, hold_from, hold_by, zres_t, zhold_from, zhold_by,
+    p_len, hold_cell, retired,
+):  # fmt: skip
     res_t[b] = -1
     hold_from[b] = INF
+    zres_t[b] = -1
+    zhold_from[b] = INF
     p_len[b] = 0
     if t == 0:
         retired[b] = False
@@ -260,17 +334,33 @@ def _reset_env(b, t, pos, res_t, hold_from, hold_by, p_len, hold_cell, retired):
         hold_from[b, pos[b, j]] = t
         hold_by[b, pos[b, j]] = j
         hold_cell[b, j] = pos[b, j]
+        z = zone[pos[b, j]]
+        if loaded[b, j] and z >= 0 and zhold_from[b, z] >= INF:
+            zhold_from[b, z] = t
+            zhold_by[b, z] = j
+
+
+@numba.njit(cache=True, inline="always")
+def _mark_zone(zres_t, zres_a, b, z, tau, agent, horizon):
+    s = tau % horizon
+    zres_t[b, s, z] = tau
+    zres_a[b, s, z] = agent
 
 
 @numba.njit(cache=True)
 def tp_step(
     pos, target, loaded, phase, steps,
-    nbr, passable, tindex, dist, safe_park,
-    res_t, res_a, hold_from, hold_by, paths, p_t0, p_len, hold_cell,
-    pod_of, prev_phase, prev_target, last_t, retired,
+    nbr, passable, tindex, dist, safe_park, zone,
+    res_t, res_a, hold_from, hold_by, zres_t, zres_a, zhold_from, zhold_by,
+    paths, p_t0, p_len, hold_cell, pod_of, prev_phase, prev_target, last_t, retired,
     seen, parent, stamp, heap_key, heap_val, max_expansions, action, stats,
 ):  # fmt: skip
-    """One planning step for every env of the batch; writes ``action`` ``[N, A]``."""
+    """One planning step for every env of the batch; writes ``action`` ``[N, A]``.
+
+    ``zone`` (int32 ``[C]``) holds the dead-end zone of each cell, -1 outside (all -1: no zone
+    rule); ``zres_t`` / ``zres_a`` (``[N, horizon, Z]``) and ``zhold_from`` / ``zhold_by``
+    (``[N, Z]``) are the zone reservations, like ``res_*`` / ``hold_*`` for cells.
+    """
     n, num_agents = pos.shape
     horizon = res_t.shape[1]
     num_cells = nbr.shape[0]
@@ -303,7 +393,10 @@ def tp_step(
                     fresh = True
                     break
         if fresh:
-            _reset_env(b, t, pos, res_t, hold_from, hold_by, p_len, hold_cell, retired)
+            _reset_env(
+                b, t, pos, loaded, zone, res_t, hold_from, hold_by, zres_t, zhold_from,
+                zhold_by, p_len, hold_cell, retired,
+            )  # fmt: skip
             stats[1] += 1
         for j in range(num_agents):
             # a plan that has ended becomes a hold of its end cell (already recorded)
@@ -334,11 +427,15 @@ def tp_step(
                 nseg, tg1 = 2, pod_of[b, j]
             if hold_cell[b, j] >= 0 and hold_by[b, here] == j:
                 hold_from[b, here] = INF
+            zh = zone[here]
+            if zh >= 0 and zhold_by[b, zh] == j:
+                zhold_from[b, zh] = INF
             stamp[0] += 1
             stats[0] += 1
             length = _search(
                 b, j, here, t, nseg, tg0, tg1, ld0, ld1, goal_mask,
                 nbr, passable, tindex, dist, res_t, res_a, hold_from, hold_by,
+                zone, zres_t, zres_a, zhold_from, zhold_by,
                 seen, parent, stamp[0], heap_key, heap_val, max_expansions, paths[b, j],
             )  # fmt: skip
             if length < 0:
@@ -346,6 +443,9 @@ def tp_step(
                 hold_from[b, here] = t
                 hold_by[b, here] = j
                 hold_cell[b, j] = here
+                if ld0 == 1 and zh >= 0 and (zhold_from[b, zh] >= INF or zhold_by[b, zh] == j):
+                    zhold_from[b, zh] = t
+                    zhold_by[b, zh] = j
                 stats[2] += 1
                 continue
             for k in range(length):
@@ -354,9 +454,18 @@ def tp_step(
                 cell = paths[b, j, k]
                 res_t[b, s, cell] = tau
                 res_a[b, s, cell] = j
+                z = zone[cell]
+                if ld0 == 1 and z >= 0:
+                    # loaded plans: ld0 == ld1 (deliver + return), so one flag covers the path
+                    _mark_zone(zres_t, zres_a, b, z, tau, j, horizon)
+                    if k > 0 and zone[paths[b, j, k - 1]] != z:
+                        _mark_zone(zres_t, zres_a, b, z, tau - 1, j, horizon)
             end = paths[b, j, length - 1]
             hold_from[b, end] = t + length - 1
             hold_by[b, end] = j
+            if ld0 == 1 and zone[end] >= 0:
+                zhold_from[b, zone[end]] = t + length - 1
+                zhold_by[b, zone[end]] = j
             hold_cell[b, j] = -1
             p_t0[b, j] = t
             p_len[b, j] = length

@@ -1,8 +1,11 @@
 """Planners: the vectorised shortest-path policy, and :func:`make_planner` for every planner by name.
 
-``make_planner("shortest_path" | "pibt" | "token_passing", layout, **kwargs)`` imports the
-planner's module only when it is asked for (``pibt`` and ``token_passing`` live in their own
-modules, which an installation may not have yet).
+``make_planner("shortest_path" | "pibt" | "token_passing" | "token_passing_zones", layout,
+**kwargs)`` imports the planner's module only when it is asked for (``pibt`` and
+``token_passing`` live in their own modules, which an installation may not have yet). A name may
+be a planner class with preset arguments (:data:`PLANNER_KWARGS`): ``token_passing_zones`` is
+token passing that also plans with the PIBT shield's dead-end-zone rule, so its plans pass the
+strict shield unchanged.
 """
 
 from __future__ import annotations
@@ -18,13 +21,19 @@ from sdqn_torchrl._moves import STAY, action_deltas, resolve_conflicts
 from sdqn_torchrl._phases import PHASE_IDLE
 from sdqn_torchrl.envs.layout import WarehouseLayout
 
-__all__ = ["PLANNERS", "ShortestPathPolicy", "make_planner", "planner_class"]
+__all__ = ["PLANNERS", "PLANNER_KWARGS", "ShortestPathPolicy", "make_planner", "planner_class"]
 
 #: Planner name -> ``"module:Class"``, imported lazily by :func:`make_planner`.
 PLANNERS: dict[str, str] = {
     "shortest_path": "sdqn_torchrl.modules.planners:ShortestPathPolicy",
     "pibt": "sdqn_torchrl.modules.pibt:PIBTPolicy",
     "token_passing": "sdqn_torchrl.modules.token_passing:TokenPassingPolicy",
+    "token_passing_zones": "sdqn_torchrl.modules.token_passing:TokenPassingPolicy",
+}
+
+#: Planner name -> arguments :func:`make_planner` passes before the caller's own (which win).
+PLANNER_KWARGS: dict[str, dict] = {
+    "token_passing_zones": {"zone_rule": True},
 }
 
 
@@ -32,9 +41,11 @@ def make_planner(name: str, layout: str | WarehouseLayout, **kwargs) -> TensorDi
     """The planner ``name`` for ``layout``: a module writing ``("agents", "action")``.
 
     Args:
-        name: a key of :data:`PLANNERS` (``shortest_path``, ``pibt``, ``token_passing``).
+        name: a key of :data:`PLANNERS` (``shortest_path``, ``pibt``, ``token_passing``,
+            ``token_passing_zones``).
         layout: the warehouse (name, path or :class:`WarehouseLayout`).
-        **kwargs: the planner class's own arguments (e.g. ``seed=``, ``device=``).
+        **kwargs: the planner class's own arguments (e.g. ``seed=``, ``device=``); they
+            override the name's presets in :data:`PLANNER_KWARGS`.
 
     Raises:
         ValueError: unknown name, or a planner whose module this installation does not have.
@@ -44,7 +55,7 @@ def make_planner(name: str, layout: str | WarehouseLayout, **kwargs) -> TensorDi
         >>> type(planner).__name__
         'ShortestPathPolicy'
     """
-    return planner_class(name)(layout, **kwargs)
+    return planner_class(name)(layout, **{**PLANNER_KWARGS.get(name, {}), **kwargs})
 
 
 def planner_class(name: str) -> type:

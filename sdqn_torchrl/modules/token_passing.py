@@ -11,6 +11,13 @@ AGVs plan in: the fleet never collides, and on the shipped and generated block m
 every job measured (``results/planner_job.md``; Ma et al. prove completeness for "well-formed"
 instances, where endpoints never block each other's routes).
 
+With ``zone_rule=True`` the plans also keep the PIBT shield's dead-end-zone rule (rule (b) of
+:mod:`sdqn_torchrl._pibt`, the same zones): loaded plans reserve zones per time step, so a
+zone never holds two loaded AGVs and the strict shield
+(:class:`~sdqn_torchrl.transforms.SafetyFilter` ``fallback="pibt"``) executes the plans as they
+are. Planner name ``token_passing_zones`` (:func:`~sdqn_torchrl.modules.make_planner`, and a
+DAgger teacher).
+
 The search is a numba kernel over the env batch (no Python loop over environments or agents;
 :mod:`sdqn_torchrl.modules._token_passing_kernels`).
 """
@@ -25,6 +32,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from sdqn_torchrl._moves import ACTION_DELTAS
+from sdqn_torchrl._pibt_tables import grid_zones
 from sdqn_torchrl.envs.layout import AISLE, POD, STATION, WarehouseLayout
 from sdqn_torchrl.modules._token_passing_kernels import INF, bfs_fields, safe_parking, tp_step
 
@@ -54,6 +62,19 @@ class TokenPassingPolicy(TensorDictModuleBase):
     return are one plan (pod -> station -> the same pod spot): the station is a waypoint, so
     an AGV never waits for its next leg inside a one-lane station corridor.
 
+    **Dead-end zones** (``zone_rule=True``). Token passing's reservations alone let several
+    loaded AGVs share a station zone (safe by the reservations), which the strict PIBT shield
+    forbids: it stops one, the plan breaks, and the replanned fleet enters the zone again. With
+    the rule, a loaded plan may not be inside a zone at a step at which another loaded plan is
+    inside it, nor enter it at a step right after another loaded plan was inside (the shield
+    checks the zone as it is *before* the move); a loaded AGV holding its end cell inside a zone
+    holds the zone, and a loaded plan may only end inside a zone no other loaded plan visits
+    later. Loaded AGVs then queue for the stations outside the zones, which costs some action
+    length against plain token passing but lets a shielded fleet keep the plan. Off by default
+    (plain token passing is the shorter planner on its own). A long queue can still make an
+    AGV wait longer than the shield's stall limit (``pibt_stall_fallback``), after which the
+    shield drives it by distance; the zone rule itself is never the cause of an override.
+
     **Parking** (idle AGVs, no task left): an idle AGV holds its cell for good only if it is a
     pod spot whose pod was already served (no task targets it again, loaded AGVs never enter
     it) and whose occupation leaves every other cell reachable for unloaded AGVs (not an
@@ -71,6 +92,8 @@ class TokenPassingPolicy(TensorDictModuleBase):
         horizon: longest plan in steps (the reservation table's time window); default
             ``8 * (H + W)``.
         max_expansions: search nodes per plan before giving up for this step.
+        zone_rule: plan with the dead-end-zone rule (at most one loaded AGV per zone, see
+            above), so the plans pass the strict PIBT shield unchanged.
         device: accepted for symmetry with the other planners (the kernel runs on the CPU; the
             actions are returned on the input's device).
         position_key / target_key / loaded_key / phase_key / job_steps_key / out_key: the env's
@@ -90,6 +113,7 @@ class TokenPassingPolicy(TensorDictModuleBase):
         layout: str | WarehouseLayout = "paper",
         horizon: int | None = None,
         max_expansions: int = 100_000,
+        zone_rule: bool = False,
         device: torch.device | str = "cpu",
         position_key: _NestedKey = ("agents", "position"),
         target_key: _NestedKey = ("agents", "target"),
@@ -139,6 +163,12 @@ class TokenPassingPolicy(TensorDictModuleBase):
         ).astype(np.int32)
         self._is_pod = flat == POD
         self._safe_park = safe_parking(nbr, self._passable, self._is_pod)
+        self.zone_rule = bool(zone_rule)
+        zone, num_zones = grid_zones(self.layout)
+        if not self.zone_rule:
+            zone, num_zones = np.full(cells, -1), 0  # no cell is in a zone: the rule is off
+        self._zone = zone.astype(np.int32)
+        self._num_zones = max(int(num_zones), 1)
         span = self.horizon * 2 * cells
         self._seen = np.zeros(span, np.int32)
         self._parent = np.zeros(span, np.int32)
@@ -166,6 +196,10 @@ class TokenPassingPolicy(TensorDictModuleBase):
             "res_a": np.zeros((n, horizon, cells), np.int16),
             "hold_from": np.full((n, cells), INF, np.int32),
             "hold_by": np.zeros((n, cells), np.int16),
+            "zres_t": np.full((n, horizon, self._num_zones), -1, np.int32),
+            "zres_a": np.zeros((n, horizon, self._num_zones), np.int16),
+            "zhold_from": np.full((n, self._num_zones), INF, np.int32),
+            "zhold_by": np.zeros((n, self._num_zones), np.int16),
             "paths": np.zeros((n, agents, horizon + 1), np.int32),
             "p_t0": np.zeros((n, agents), np.int32),
             "p_len": np.zeros((n, agents), np.int32),
@@ -199,11 +233,12 @@ class TokenPassingPolicy(TensorDictModuleBase):
         action = np.empty((n, agents), np.int64)
         tp_step(
             cells(self.position_key), cells(self.target_key), loaded.astype(np.bool_), phase, steps,
-            self._nbr, self._passable, self._tindex, self._dist, self._safe_park,
-            s["res_t"], s["res_a"], s["hold_from"], s["hold_by"], s["paths"], s["p_t0"],
-            s["p_len"], s["hold_cell"], s["pod_of"], s["prev_phase"], s["prev_target"],
-            s["last_t"], s["retired"], self._seen, self._parent, self._stamp, self._heap_key,
-            self._heap_val, self.max_expansions, action, self.stats,
+            self._nbr, self._passable, self._tindex, self._dist, self._safe_park, self._zone,
+            s["res_t"], s["res_a"], s["hold_from"], s["hold_by"], s["zres_t"], s["zres_a"],
+            s["zhold_from"], s["zhold_by"], s["paths"], s["p_t0"], s["p_len"], s["hold_cell"],
+            s["pod_of"], s["prev_phase"], s["prev_target"], s["last_t"], s["retired"],
+            self._seen, self._parent, self._stamp, self._heap_key, self._heap_val,
+            self.max_expansions, action, self.stats,
         )  # fmt: skip
         out = torch.from_numpy(action).to(pos.device).reshape(*lead, agents)
         tensordict.set(self.out_key, out)

@@ -6,7 +6,8 @@ PIBT runs agree on 88.6% of the actions at 8 AGVs, 99% up to moves of equal dist
 the losses accept any move of the set of equally good ones instead of the planner's own pick.
 
 * :class:`ExpertLabeller` writes ``("agents", "expert_action")`` and ``("agents", "expert_moves")``
-  (bool ``[*B, A, 5]``) with the teacher of :data:`TEACHERS` (``shortest_path`` or ``pibt``).
+  (bool ``[*B, A, 5]``) with the teacher of :data:`TEACHERS` (``shortest_path``, ``pibt``,
+  ``token_passing`` or ``token_passing_zones``).
 * :func:`agents_to_samples`: one replay sample per AGV-transition (flat keys of ``DQNLoss``).
 * :func:`add_shield`: an env executed through a :class:`~sdqn_torchrl.transforms.SafetyFilter`.
 
@@ -62,13 +63,27 @@ def _pibt(layout, seed: int, device, **kwargs) -> TensorDictModuleBase:
     return PIBTPolicy(layout, seed=seed, device=device, **kwargs)
 
 
+def _token_passing(zone_rule: bool) -> Callable[..., TensorDictModuleBase]:
+    def factory(layout, seed: int, device, **kwargs) -> TensorDictModuleBase:
+        from sdqn_torchrl.modules.planners import make_planner
+
+        # deterministic: no seed; the name's preset (zone_rule) comes from the planner registry
+        name = "token_passing_zones" if zone_rule else "token_passing"
+        return make_planner(name, layout, device=device, **kwargs)
+
+    return factory
+
+
 #: teacher name -> factory ``(layout, seed, device, **kwargs) -> module writing ("agents",
 #: "action")``. ``shortest_path`` labels the set of shortest moves (other AGVs ignored, as in the
 #: single-AGV setting); the fleet teachers label their action plus the conflict-free moves of
-#: equal distance-to-go.
+#: equal distance-to-go. ``token_passing_zones`` plans with the PIBT shield's dead-end-zone rule,
+#: so its own actions pass the strict shield (the teacher for a shielded student).
 TEACHERS: dict[str, Callable[..., TensorDictModuleBase]] = {
     "shortest_path": _shortest_path,
     "pibt": _pibt,
+    "token_passing": _token_passing(zone_rule=False),
+    "token_passing_zones": _token_passing(zone_rule=True),
 }
 
 

@@ -1,14 +1,21 @@
-"""TokenPassingPolicy: finishes fleet jobs without collisions, plans from any state, parks."""
+"""TokenPassingPolicy: finishes fleet jobs without collisions, plans from any state, parks; with
+the dead-end-zone rule, its plans keep one loaded AGV per zone and pass the PIBT shield unchanged."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
+from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
+from sdqn_torchrl._pibt_tables import grid_zones
 from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout
 from sdqn_torchrl.evaluation import evaluate_policy
+from sdqn_torchrl.modules.planners import make_planner
 from sdqn_torchrl.modules.token_passing import TokenPassingPolicy
+from sdqn_torchrl.training.guided import make_teacher
+from sdqn_torchrl.transforms import SafetyFilter
 
 
 @pytest.mark.parametrize("num_agvs, bound", [(2, 3_800), (8, 4_100)])
@@ -95,3 +102,61 @@ def test_bad_arguments():
         TokenPassingPolicy("paper", horizon=1)
     with pytest.raises(ValueError, match="max_expansions must be positive"):
         TokenPassingPolicy("paper", max_expansions=0)
+
+
+def _loaded_zones(zone, td, width):
+    """Dead-end zone of every loaded AGV (-1: unloaded or outside zones), ``[N, A]``."""
+    pos = td["agents", "position"]
+    z = zone[(pos[..., 0] * width + pos[..., 1]).numpy()]
+    return np.where(td["agents", "loaded"].reshape(z.shape).numpy(), z, -1)
+
+
+def test_zone_rule_keeps_one_loaded_agv_per_zone_over_a_whole_job():
+    env = RMFSEnv("paper", num_agvs=8, batch_size=[2], seed=0, max_steps=2_000)
+    width = env.layout.shape[1]
+    zone, num_zones = grid_zones(env.layout)
+    policy = TokenPassingPolicy(env.layout, zone_rule=True)
+    env.set_seed(5)
+    td = env.reset()
+    collisions = 0
+    for _ in range(2_000):
+        before = _loaded_zones(zone, td, width)
+        out = env.step(policy(td))
+        collisions += int(out["next", "agents", "collision"].sum())
+        td = step_mdp(out)
+        after = _loaded_zones(zone, td, width)
+        for b in range(after.shape[0]):
+            # rule (b): a zone never holds two loaded AGVs ...
+            counts = np.bincount(after[b][after[b] >= 0], minlength=num_zones)
+            assert counts.max(initial=0) <= 1
+            # ... and (the shield's form) a loaded AGV enters one only if it was empty before
+            occupied = np.bincount(before[b][before[b] >= 0], minlength=num_zones)
+            entered = after[b][(after[b] >= 0) & (after[b] != before[b])]
+            assert (occupied[entered] == 0).all()
+        if bool(td["done"].all()):
+            break
+    assert collisions == 0
+    assert (td["pods_returned"] == env.layout.num_pods).all()  # every job finished
+
+
+def test_zone_rule_plans_pass_the_strict_shield_unchanged():
+    def overrides(zone_rule: bool) -> int:
+        base = RMFSEnv("paper", num_agvs=8, batch_size=[2], seed=0)
+        env = TransformedEnv(base, SafetyFilter(fallback="pibt"))  # default: strict, minimal
+        policy = TokenPassingPolicy(base.layout, zone_rule=zone_rule)
+        env.set_seed(0)
+        td = env.reset()
+        for _ in range(300):
+            td = step_mdp(env.step(policy(td)))
+        return int(td["safety_overrides"].sum())
+
+    assert overrides(zone_rule=True) == 0
+    assert overrides(zone_rule=False) > 0  # plain token passing fills station zones
+
+
+def test_token_passing_zones_by_name():
+    planner = make_planner("token_passing_zones", "paper")
+    assert isinstance(planner, TokenPassingPolicy) and planner.zone_rule
+    assert not make_planner("token_passing", "paper").zone_rule
+    assert not make_planner("token_passing_zones", "paper", zone_rule=False).zone_rule
+    assert make_teacher("token_passing_zones", "paper").zone_rule
