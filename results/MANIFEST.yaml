@@ -15,6 +15,8 @@ scripts:
 commands:
   - run: python benchmarks/teacher_behind_shield.py --agvs 8 4 --jobs 3 --out results/teacher_behind_shield.md
     writes: [teacher_behind_shield.md]
+  - run: python benchmarks/teacher_behind_shield.py --agvs 8 --jobs 10 --teachers pibt token_passing token_passing_zones --no-old --out results/teacher_behind_shield_10jobs.md
+    writes: [teacher_behind_shield_10jobs.md]
   - run: python benchmarks/quickstart_time.py --seeds 0 1 2 --out results/quickstart.md
     writes: [quickstart.md]
     note: the README's main job timed over three seeds on an idle machine; quickstart/ holds an earlier run's archived artefacts
