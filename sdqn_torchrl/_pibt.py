@@ -15,7 +15,11 @@ Two RMFS rules make it complete on our warehouses (NOTES section 7):
   a cycle) form corridor zones; the corridors that end in the same picking station form one zone
   with that station, and corridor pieces reachable only through stations (pockets) are zones of
   their own. A zone holds at most one loaded AGV (a loaded AGV may not enter a zone another
-  loaded AGV occupies or enters this step) and the loaded AGV inside a zone has top priority.
+  loaded AGV occupies or enters this step), a loaded AGV enters a zone only on a move that
+  shortens its distance-to-go (no detours into dead ends), and the loaded AGV inside a zone has
+  top priority. Without the detour clause an AGV pushed out of the way into a zone it does not
+  need outranks its pusher there, comes straight back out and pushes it back: a livelock that
+  breaks the progress argument (the highest-priority agent moves along a shortest path).
 
 Candidate order per agent: an external preference (e.g. a Q-network's action values, the
 CS-PIBT shield of Veerapaneni et al., ICAPS 2024), then distance-to-go, then a seeded random tie
@@ -74,6 +78,13 @@ def _legal(v, tgt, load, t, passable, distance):  # pragma: no cover - compiled
     if not passable[load, v]:
         return False
     return not (load == 1 and t >= 0 and distance[1, t, v] >= _INF)
+
+
+@numba.njit(cache=True)
+def _shortens(c, v, tgt, target_index, distance):  # pragma: no cover - compiled
+    """Does a loaded AGV's step from ``c`` into ``v`` shorten its distance to ``tgt``."""
+    t = target_index[tgt]
+    return t < 0 or distance[1, t, v] < distance[1, t, c]
 
 
 @numba.njit(cache=True)
@@ -269,13 +280,16 @@ def pibt_step(
                     break
             for i in range(n_agents):
                 fixed[i] = prop[i] == STAY or moving[i]
-            # rule (b) on the proposals: a loaded AGV enters no zone that holds or gets another
+            # rule (b) on the proposals: a loaded AGV enters no zone that holds or gets another,
+            # nor one it does not need (a detour)
             for i in range(n_agents):
                 strict = proposal_zones is None or proposal_zones[n]
                 if strict and fixed[i] and prop[i] != STAY and loaded[n, i]:
                     z = zone[want[i]]
                     if z >= 0 and z != my_zone[i]:
-                        if zone_count[z] > 0:
+                        if zone_count[z] > 0 or not _shortens(
+                            cell[n, i], want[i], target[n, i], target_index, distance
+                        ):
                             fixed[i] = False
                         else:
                             for j in range(n_agents):
@@ -365,6 +379,8 @@ def pibt_step(
                             if z >= 0 and z != my_zone[i]:
                                 if zone_count[z] > 0 or zone_entrant[z] >= 0:
                                     continue  # rule (b): the zone holds a loaded AGV already
+                                if not _shortens(c, v, tgt, target_index, distance):
+                                    continue  # rule (b): no detour into a dead end
                                 enter = z
                     if reserved[v] >= 0:
                         continue

@@ -54,8 +54,9 @@ class SafetyFilter(Transform):
 
     * if the joint proposal is collision-free under the env's rule (the fixpoint of
       :func:`~sdqn_torchrl._moves.resolve_conflicts`) and keeps the dead-end-zone rule (a
-      loaded AGV enters no zone that holds or gets another loaded AGV), it is executed
-      unchanged: a plan that is already safe is not touched;
+      loaded AGV enters no zone that holds or gets another loaded AGV, and none on a move
+      that does not shorten its distance-to-go), it is executed unchanged: a plan that is
+      already safe is not touched;
     * otherwise the agents whose proposal still holds are kept and PIBT plans the others
       around them with their preferences (kept moves reserve their cells, and a kept move into
       the cell of a replanned agent is dropped, so the result never collides); idle agents are

@@ -358,3 +358,58 @@ def test_stall_fallback_finishes_a_fleet_that_always_stays():
     metrics = evaluate_policy(env, Stay(), seed=1, detect_cycles=False)
     assert all(metrics.finished), metrics.summary()
     assert sum(metrics.collisions) == 0
+
+
+def test_no_detour_into_a_dead_end_finishes_a_jam_of_loaded_agvs():
+    # eight loaded AGVs jammed on the aisle above the stations, and a policy whose values rank
+    # "down" first: among equally short moves a stalled AGV pushed off the aisle picks the
+    # station corridor in front of it, and a loaded AGV in a dead-end zone has top priority, so
+    # it would come straight back and push its pusher back (a livelock behind the shield)
+    layout = WarehouseLayout.load("paper")
+    f = SafetyFilter(fallback="pibt", layout=layout)
+    pos = torch.tensor([[[11, 6], [12, 10], [12, 5], [12, 6], [12, 7], [12, 9], [11, 7], [12, 8]]])
+    target = torch.tensor(
+        [[[15, 6], [15, 3], [15, 6], [15, 3], [10, 5], [15, 3], [15, 9], [15, 6]]]
+    )
+    loaded = torch.ones(1, 8, 1, dtype=torch.bool)
+    phase = torch.ones(1, 8, 1, dtype=torch.int64)
+    goal = torch.zeros(1, 8, 1, dtype=torch.bool)
+    values = torch.tensor([0.1, 0.2, 1.0, 0.3, 0.0]).expand(1, 8, 5)
+    for step in range(200):
+        td = TensorDict(
+            {
+                "agents": {
+                    "position": pos,
+                    "target": target,
+                    "loaded": loaded,
+                    "phase": phase,
+                    "goal_reached": goal,
+                    "action_value": values,
+                    "action": values.argmax(-1),
+                },
+                "job_steps": torch.full((1, 1), step, dtype=torch.int64),
+            },
+            batch_size=[1],
+        )
+        out = f._inv_call(td)
+        assert _env_rule_moves_all(out)
+        tables = f._planner.tables
+        wp = tables.width + 2
+        nxt = pos + _DELTAS[out["agents", "action"]]
+        for i in range(8):
+            if not loaded[0, i, 0]:
+                continue
+            c, v = ((p[0, i, 0] + 1) * wp + p[0, i, 1] + 1 for p in (pos, nxt))
+            z = tables.zone[v]
+            if z >= 0 and z != tables.zone[c]:
+                t = tables.target_index[(target[0, i, 0] + 1) * wp + target[0, i, 1] + 1]
+                assert tables.distance[1, t, v] < tables.distance[1, t, c], (step, i)
+        pos = nxt
+        # a delivered AGV is done (unloaded, idle: pushed out of the way when needed)
+        goal = ((pos == target).all(-1) & (phase[..., 0] != PHASE_IDLE)).unsqueeze(-1)
+        phase = torch.where(goal, PHASE_IDLE, phase)
+        loaded = loaded & ~goal
+        target = torch.where(phase == PHASE_IDLE, pos, target)
+        if bool((phase == PHASE_IDLE).all()):
+            break
+    assert bool((phase == PHASE_IDLE).all()), f"{int((phase == PHASE_IDLE).sum())}/8 delivered"
