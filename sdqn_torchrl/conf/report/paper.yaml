@@ -45,8 +45,12 @@ algorithm_runs:
   A2C: {cl: 10, eval_csv: results/algo_compare/a2c_cl10/eval.csv}
 
 latency: results/snn_latency.md
+# planner tables, then the learned fleets against the planners on the same test jobs
+# (benchmarks/learned_vs_planners.py) and the shielded DDQN curves (benchmarks/shielded_curve.py)
 planners:
   - results/planner_job.md
+  - results/learned_vs_planners.md
+  - results/shielded_rl/curves.md
 
 # The paper's own numbers (/work/shared/paper/sdqn-rmfs.tex, Tables I-III), as data.
 paper:
