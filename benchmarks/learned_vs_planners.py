@@ -4,7 +4,8 @@ For every fleet size of ``--agvs`` (``paper`` layout) and on one set of test job
 ``test`` job stream, base seed ``--job-seed``, ``--jobs`` warehouses in one batch), the rows:
 
 * ``pibt``: PIBT alone (:func:`sdqn_torchrl.modules.planners.make_planner`);
-* ``token_passing``: token passing alone;
+* ``token_passing``: token passing alone; ``token_passing_zones``: token passing that plans
+  within the shield's dead-end-zone rule (``make_planner("token_passing_zones")``);
 * ``ann``: the trained DAgger network (the teacher, ``policy.pt``) behind each shield of
   ``--shields``: ``pibt`` (the CS-PIBT shield, ``SafetyFilter(fallback="pibt")`` with the
   experiment's age fallback, as ``sdqn-eval eval.shields=[pibt]`` adds it) and ``stay`` (the
@@ -97,8 +98,8 @@ FLEETS: dict[int, FleetSource] = {
     8: FleetSource(teacher="results/fleet_8agv", snn="results/fleet_8agv_v4"),
 }
 
-POLICIES = ("pibt", "token_passing", "ann", "snn")
-PLANNER_ROWS = ("pibt", "token_passing")
+POLICIES = ("pibt", "token_passing", "token_passing_zones", "ann", "snn")
+PLANNER_ROWS = ("pibt", "token_passing", "token_passing_zones")
 SHIELDS = ("pibt", "stay")
 
 
