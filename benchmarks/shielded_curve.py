@@ -8,12 +8,13 @@ jobs (the run's ``eval.validation_seed`` and ``eval.jobs``), and writes
 * a markdown table per run: frames, updates, completion, action length, override rate
   (changed next cells / busy agent-steps), the planners' lines, and where the curve stands
   between the first evaluation and PIBT (the bar of a from-scratch run: at least halfway);
-* one figure with action length and override rate against frames, the planners as lines.
+* one figure with action length and override rate against frames, the planners as lines
+  (``--out`` with ``.png``).
 
 Usage::
 
     python benchmarks/shielded_curve.py runs/shielded_8agv runs/shielded_finetune_8agv \
-        --out results/shielded_rl
+        --out results/shielded_rl/curves.md
 """
 
 from __future__ import annotations
@@ -66,7 +67,9 @@ def planner_lines(cfg) -> dict[str, dict]:
     lines = {}
     for name in PLANNERS:
         env = make_eval_env(cfg, safety_filter=False)
-        planner = make_planner(name, env.base_env.layout, seed=int(cfg.seed))
+        # PIBT breaks ties at random (seeded); token passing is deterministic
+        kwargs = {"seed": int(cfg.seed)} if name == "pibt" else {}
+        planner = make_planner(name, env.base_env.layout, **kwargs)
         m = evaluate_policy(
             env,
             planner,
@@ -162,14 +165,16 @@ def plot(runs: list[tuple[Path, object, list[dict], dict]], path: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--out", type=Path, required=True, help="folder for curves.md / curves.png")
+    parser.add_argument(
+        "--out", type=Path, required=True, help="the table (.md); the figure beside it (.png)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     runs = []
     for run_dir in args.runs:
         cfg = run_config(run_dir)
         runs.append((run_dir, cfg, read_rows(run_dir), planner_lines(cfg)))
-    args.out.mkdir(parents=True, exist_ok=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     argv = " ".join(shlex.quote(a) for a in sys.argv[1:])
     lines = [
         "# Shielded DDQN: validation curves against the planners",
@@ -179,8 +184,8 @@ def main() -> None:
     ]
     for run in runs:
         lines += table(*run)
-    (args.out / "curves.md").write_text("\n".join(lines))
-    plot(runs, args.out / "curves.png")
+    args.out.write_text("\n".join(lines))
+    plot(runs, args.out.with_suffix(".png"))
     print("\n".join(lines))
 
 
