@@ -111,6 +111,32 @@ def _has_stateful_shield(env: EnvBase) -> bool:
     return any(getattr(t, "fallback", None) == "pibt" for t in parts)
 
 
+@contextlib.contextmanager
+def intra_op_threads(threads: int | None):
+    """``torch.set_num_threads(threads)`` inside the block, the previous value after it.
+
+    Examples:
+        >>> import torch
+        >>> before = torch.get_num_threads()
+        >>> with intra_op_threads(1):
+        ...     torch.get_num_threads()
+        1
+        >>> torch.get_num_threads() == before
+        True
+    """
+    if threads is None:
+        yield
+        return
+    if int(threads) < 1:
+        raise ValueError(f"threads must be a positive number of threads or None, got {threads}")
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 @torch.no_grad()
 def evaluate_policy(
     env: EnvBase,
@@ -175,6 +201,7 @@ def evaluate_policy(
     layout = base.layout
     height, width = layout.shape
     cells = height * width
+    num_pods = layout.num_pods
     max_steps = int(max_steps if max_steps is not None else base.max_steps)
     stall_steps = int(stall_steps if stall_steps is not None else 20 * cells)
     if max_agent_actions is not None and max_agent_actions < 1:
@@ -185,135 +212,101 @@ def evaluate_policy(
     window = 5 * cells + 1  # one AGV has at most 5 * cells (position, last position) states
     detect_cycles = detect_cycles and not _has_stateful_shield(env)
 
+    # small-batch rollouts: threads are set for the jobs and restored afterwards
     with intra_op_threads(threads):
-        return _run_jobs(
-            env, policy, base, layout, max_steps, stall_steps, window, detect_cycles, seed, progress,
-            max_agent_actions,
-        )  # fmt: skip
+        if seed is not None:
+            env.set_seed(seed)
+        td = env.reset()
+        batch = td.batch_size
+        n = batch.numel()
+        dev = td.device if td.device is not None else torch.device("cpu")
+        flat = lambda t: t.reshape(n, -1)  # noqa: E731
 
+        active = torch.ones(n, dtype=torch.bool, device=dev)
+        finished = torch.zeros(n, dtype=torch.bool, device=dev)
+        stuck = torch.zeros(n, dtype=torch.bool, device=dev)
+        action_length = torch.zeros(n, dtype=torch.int64, device=dev)
+        makespan = torch.zeros(n, dtype=torch.int64, device=dev)
+        collisions = torch.zeros(n, dtype=torch.int64, device=dev)
+        overrides = torch.zeros(n, dtype=torch.int64, device=dev)
+        steps = torch.zeros(n, dtype=torch.int64, device=dev)
+        legs = torch.zeros(n, dtype=torch.int64, device=dev)
+        moves = torch.zeros(n, dtype=torch.int64, device=dev)
+        capped = torch.zeros(n, dtype=torch.bool, device=dev)
+        since_goal = torch.zeros(n, dtype=torch.int64, device=dev)
+        returned = flat(td.get("pods_returned"))[:, 0].clone()
+        history = torch.full((n, window), -1, dtype=torch.int64, device=dev)
+        hist_len = torch.zeros(n, dtype=torch.int64, device=dev)
+        has_overrides = "safety_overrides" in td.keys()
 
-@contextlib.contextmanager
-def intra_op_threads(threads: int | None):
-    """``torch.set_num_threads(threads)`` inside the block, the previous value after it.
+        iterator = range(max_steps)
+        if progress:
+            from tqdm.auto import tqdm
 
-    Examples:
-        >>> import torch
-        >>> before = torch.get_num_threads()
-        >>> with intra_op_threads(1):
-        ...     torch.get_num_threads()
-        1
-        >>> torch.get_num_threads() == before
-        True
-    """
-    if threads is None:
-        yield
-        return
-    if int(threads) < 1:
-        raise ValueError(f"threads must be a positive number of threads or None, got {threads}")
-    before = torch.get_num_threads()
-    torch.set_num_threads(int(threads))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+            iterator = tqdm(iterator, desc="evaluate", leave=False)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in iterator:
+                busy = flat(td.get(("agents", "phase"))) != PHASE_IDLE  # [n, A]
+                before = td.get(("agents", "position"))
+                td = policy(td)
+                td = env.step(td)
+                nxt = td.get("next")
+                goals = flat(nxt.get(("agents", "goal_reached")))
+                goal = goals.any(-1)
+                legs += torch.where(active, goals.sum(-1), 0)
+                coll = flat(nxt.get(("agents", "collision"))).sum(-1)
+                collisions += torch.where(active, coll, 0)
+                action_length += torch.where(active, busy.sum(-1), 0)
+                moved = (nxt.get(("agents", "position")) != before).any(-1)
+                moves += torch.where(active, flat(moved).sum(-1), 0)
+                steps += active.long()
+                if has_overrides:
+                    overrides = torch.where(
+                        active, flat(nxt.get("safety_overrides"))[:, 0], overrides
+                    )
+                returned = torch.where(active, flat(nxt.get("pods_returned"))[:, 0], returned)
+                just_finished = active & (returned >= num_pods)
+                finished |= just_finished
+                makespan = torch.where(just_finished, steps, makespan)
+                ended = flat(nxt.get("done")).any(-1) & active
+                since_goal = torch.where(goal, 0, since_goal + 1)
+                # within-leg cycle detection on the post-step state
+                if detect_cycles:
+                    h = _state_hash(nxt, width, cells)
+                    hist_len = torch.where(goal, 0, hist_len)
+                    seen = (
+                        (history == h.unsqueeze(-1))
+                        & (torch.arange(window, device=dev) < hist_len.unsqueeze(-1))
+                    ).any(-1)
+                    slot = (hist_len % window).unsqueeze(-1)
+                    history.scatter_(1, slot, h.unsqueeze(-1))
+                    hist_len = hist_len + 1
+                    repeat = seen & active & ~goal
+                else:
+                    repeat = torch.zeros_like(active)
+                newly_stuck = active & ~just_finished & (repeat | (since_goal >= stall_steps))
+                stuck |= newly_stuck
+                if max_agent_actions is not None:
+                    capped |= active & ~just_finished & (action_length >= max_agent_actions)
+                active = active & ~just_finished & ~ended & ~newly_stuck & ~capped
+                if not bool(active.any()):
+                    break
+                td = step_mdp(td, exclude_action=True)
 
-
-def _run_jobs(
-    env, policy, base, layout, max_steps, stall_steps, window, detect_cycles, seed, progress,
-    max_agent_actions,
-) -> JobMetrics:  # fmt: skip
-    height, width = layout.shape
-    cells = height * width
-    num_pods = layout.num_pods
-    if seed is not None:
-        env.set_seed(seed)
-    td = env.reset()
-    batch = td.batch_size
-    n = batch.numel()
-    dev = td.device if td.device is not None else torch.device("cpu")
-    flat = lambda t: t.reshape(n, -1)  # noqa: E731
-
-    active = torch.ones(n, dtype=torch.bool, device=dev)
-    finished = torch.zeros(n, dtype=torch.bool, device=dev)
-    stuck = torch.zeros(n, dtype=torch.bool, device=dev)
-    action_length = torch.zeros(n, dtype=torch.int64, device=dev)
-    makespan = torch.zeros(n, dtype=torch.int64, device=dev)
-    collisions = torch.zeros(n, dtype=torch.int64, device=dev)
-    overrides = torch.zeros(n, dtype=torch.int64, device=dev)
-    steps = torch.zeros(n, dtype=torch.int64, device=dev)
-    legs = torch.zeros(n, dtype=torch.int64, device=dev)
-    moves = torch.zeros(n, dtype=torch.int64, device=dev)
-    capped = torch.zeros(n, dtype=torch.bool, device=dev)
-    since_goal = torch.zeros(n, dtype=torch.int64, device=dev)
-    returned = flat(td.get("pods_returned"))[:, 0].clone()
-    history = torch.full((n, window), -1, dtype=torch.int64, device=dev)
-    hist_len = torch.zeros(n, dtype=torch.int64, device=dev)
-    has_overrides = "safety_overrides" in td.keys()
-
-    iterator = range(max_steps)
-    if progress:
-        from tqdm.auto import tqdm
-
-        iterator = tqdm(iterator, desc="evaluate", leave=False)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in iterator:
-            busy = flat(td.get(("agents", "phase"))) != PHASE_IDLE  # [n, A]
-            before = td.get(("agents", "position"))
-            td = policy(td)
-            td = env.step(td)
-            nxt = td.get("next")
-            goals = flat(nxt.get(("agents", "goal_reached")))
-            goal = goals.any(-1)
-            legs += torch.where(active, goals.sum(-1), 0)
-            coll = flat(nxt.get(("agents", "collision"))).sum(-1)
-            collisions += torch.where(active, coll, 0)
-            action_length += torch.where(active, busy.sum(-1), 0)
-            moved = (nxt.get(("agents", "position")) != before).any(-1)
-            moves += torch.where(active, flat(moved).sum(-1), 0)
-            steps += active.long()
-            if has_overrides:
-                overrides = torch.where(active, flat(nxt.get("safety_overrides"))[:, 0], overrides)
-            returned = torch.where(active, flat(nxt.get("pods_returned"))[:, 0], returned)
-            just_finished = active & (returned >= num_pods)
-            finished |= just_finished
-            makespan = torch.where(just_finished, steps, makespan)
-            ended = flat(nxt.get("done")).any(-1) & active
-            since_goal = torch.where(goal, 0, since_goal + 1)
-            # within-leg cycle detection on the post-step state
-            if detect_cycles:
-                h = _state_hash(nxt, width, cells)
-                hist_len = torch.where(goal, 0, hist_len)
-                seen = (
-                    (history == h.unsqueeze(-1))
-                    & (torch.arange(window, device=dev) < hist_len.unsqueeze(-1))
-                ).any(-1)
-                slot = (hist_len % window).unsqueeze(-1)
-                history.scatter_(1, slot, h.unsqueeze(-1))
-                hist_len = hist_len + 1
-                repeat = seen & active & ~goal
-            else:
-                repeat = torch.zeros_like(active)
-            newly_stuck = active & ~just_finished & (repeat | (since_goal >= stall_steps))
-            stuck |= newly_stuck
-            if max_agent_actions is not None:
-                capped |= active & ~just_finished & (action_length >= max_agent_actions)
-            active = active & ~just_finished & ~ended & ~newly_stuck & ~capped
-            if not bool(active.any()):
-                break
-            td = step_mdp(td, exclude_action=True)
-
-    nan = float("nan")
-    return JobMetrics(
-        completion_degree=(returned.float() / num_pods).tolist(),
-        finished=finished.tolist(),
-        action_length=[float(a) if f else nan for a, f in zip(action_length.tolist(), finished)],
-        makespan=[float(m) if f else nan for m, f in zip(makespan.tolist(), finished)],
-        collisions=collisions.tolist(),
-        safety_overrides=overrides.tolist(),
-        stuck=stuck.tolist(),
-        steps=steps.tolist(),
-        legs_completed=legs.tolist(),
-        moves=[float(m) if f else nan for m, f in zip(moves.tolist(), finished)],
-        agent_actions=action_length.tolist(),
-        capped=capped.tolist(),
-    )
+        nan = float("nan")
+        return JobMetrics(
+            completion_degree=(returned.float() / num_pods).tolist(),
+            finished=finished.tolist(),
+            action_length=[
+                float(a) if f else nan for a, f in zip(action_length.tolist(), finished)
+            ],
+            makespan=[float(m) if f else nan for m, f in zip(makespan.tolist(), finished)],
+            collisions=collisions.tolist(),
+            safety_overrides=overrides.tolist(),
+            stuck=stuck.tolist(),
+            steps=steps.tolist(),
+            legs_completed=legs.tolist(),
+            moves=[float(m) if f else nan for m, f in zip(moves.tolist(), finished)],
+            agent_actions=action_length.tolist(),
+            capped=capped.tolist(),
+        )

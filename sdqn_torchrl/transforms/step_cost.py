@@ -11,7 +11,31 @@ from sdqn_torchrl._phases import PHASE_IDLE
 __all__ = ["BusyStepCost", "OverridePenalty"]
 
 
-class BusyStepCost(Transform):
+class _AgentRewardCharge(Transform):
+    """Subtracts ``weight`` from the reward of every agent that :meth:`_charged` flags."""
+
+    def __init__(self, weight: float, name: str, reward_key: NestedKey) -> None:
+        if not weight >= 0:
+            raise ValueError(f"{type(self).__name__}: {name} must be >= 0, got {weight}.")
+        super().__init__(in_keys=[], out_keys=[])
+        self.weight = float(weight)
+        self.reward_key = unravel_key(reward_key)
+
+    def _charged(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
+        raise NotImplementedError
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        reward = next_tensordict.get(self.reward_key)
+        flags = self._charged(tensordict, next_tensordict).reshape(reward.shape)
+        next_tensordict.set(self.reward_key, reward - flags.to(reward.dtype) * self.weight)
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # the term acts on the step's reward only
+        return tensordict
+
+
+class BusyStepCost(_AgentRewardCharge):
     """Subtracts ``cost`` from the reward of every agent that has a task during the step.
 
     The paper's "action length" is the number of actions summed over the AGVs that have a task
@@ -40,28 +64,21 @@ class BusyStepCost(Transform):
         reward_key: NestedKey = ("agents", "reward"),
         phase_key: NestedKey = ("agents", "phase"),
     ) -> None:
-        if not cost >= 0:
-            raise ValueError(f"BusyStepCost: cost must be >= 0, got {cost}.")
-        super().__init__(in_keys=[], out_keys=[])
-        self.cost = float(cost)
-        self.reward_key = unravel_key(reward_key)
+        super().__init__(cost, "cost", reward_key)
         self.phase_key = unravel_key(phase_key)
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        reward = next_tensordict.get(self.reward_key)
-        busy = tensordict.get(self.phase_key) != PHASE_IDLE
-        charge = busy.reshape(reward.shape).to(reward.dtype) * self.cost
-        next_tensordict.set(self.reward_key, reward - charge)
-        return next_tensordict
+    @property
+    def cost(self) -> float:
+        return self.weight
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return tensordict
+    def _charged(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
+        return tensordict.get(self.phase_key) != PHASE_IDLE
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(cost={self.cost})"
 
 
-class OverridePenalty(Transform):
+class OverridePenalty(_AgentRewardCharge):
     """Subtracts ``penalty`` from the reward of every agent whose move a shield changed.
 
     Goes after a :class:`~sdqn_torchrl.transforms.SafetyFilter` in the same ``Compose``: it reads
@@ -95,27 +112,21 @@ class OverridePenalty(Transform):
         reward_key: NestedKey = ("agents", "reward"),
         override_key: NestedKey = ("agents", "safety_override"),
     ) -> None:
-        if not penalty >= 0:
-            raise ValueError(f"OverridePenalty: penalty must be >= 0, got {penalty}.")
-        super().__init__(in_keys=[], out_keys=[])
-        self.penalty = float(penalty)
-        self.reward_key = unravel_key(reward_key)
+        super().__init__(penalty, "penalty", reward_key)
         self.override_key = unravel_key(override_key)
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+    @property
+    def penalty(self) -> float:
+        return self.weight
+
+    def _charged(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
         override = next_tensordict.get(self.override_key, None)
         if override is None:
             raise KeyError(
                 f"OverridePenalty: no {self.override_key!r} in the step's output; put a "
                 "SafetyFilter before it in the same Compose (or set override_key=)."
             )
-        reward = next_tensordict.get(self.reward_key)
-        charge = override.reshape(reward.shape).to(reward.dtype) * self.penalty
-        next_tensordict.set(self.reward_key, reward - charge)
-        return next_tensordict
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return tensordict
+        return override
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(penalty={self.penalty})"
