@@ -223,3 +223,34 @@ def test_a_misspelt_curve_key_is_an_error_naming_the_known_ones(tmp_path):
     )
     with pytest.raises(ValueError, match=r"cl_runs\[0\]: unknown key\(s\) \['max_frame'\]"):
         build_report(cfg)
+
+
+def test_decision_latency_adds_the_shield_to_the_network_per_agv_decision(tmp_path):
+    row = {
+        "agvs": 4,
+        "jobs": 10,
+        "shield": "pibt",
+        "network_ms_per_step": 80.0,  # 10 jobs x 4 AGVs = 40 decisions: 2,000 us each
+        "planner_or_shield_ms_per_step": 2.0,  # 50 us per decision, 200 us per warehouse step
+    }
+    rows = [
+        {**row, "policy": "snn"},
+        {**row, "policy": "pibt", "shield": "none"},  # planner rows are not decisions of a net
+    ]
+    decisions = tmp_path / "learned_vs_planners.json"
+    decisions.write_text(json.dumps({"header": {"cpu": "test CPU", "threads": 1}, "rows": rows}))
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(ReportConfig),
+        {
+            "out_dir": str(tmp_path / "out"),
+            "fleet_runs": {"4": None},
+            "decisions": str(decisions),
+            "paper": _paper_yaml().paper,
+        },
+    )
+    text = build_report(cfg).read_text()
+    section = text.split("Per decision including the PIBT shield")[1].split("Source:")[0]
+    assert "| 4 | SNN | 2,000.0 | 50.0 | 2,050.0 | 2.4% | 200.0 | - | 66 |" in section
+    assert "PIBT |" not in section  # only learned networks behind the shield
+    missing = OmegaConf.merge(cfg, {"decisions": str(tmp_path / "absent.json")})
+    assert "Decision latency with the shield: not run" in build_report(missing).read_text()

@@ -129,7 +129,8 @@ class ReportConfig:
     ``evaluation.json``, ``snn.json``, ``export/``), or a list of them, newest first (each file
     from the first directory that has it; job rows merged by policy and shield), ``null`` = not
     run. ``cl_runs``: entries
-    ``{agvs, cl, eval_csv}`` (``eval_csv`` may be a list, the first existing file is read). ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``paper``: the
+    ``{agvs, cl, eval_csv}`` (``eval_csv`` may be a list, the first existing file is read). ``algorithm_runs``: name -> ``{cl, eval_csv}``. ``decisions``: the JSON of ``benchmarks/learned_vs_planners.py`` (latency per decision with the
+    shield). ``paper``: the
     paper's own numbers (``table1``, ``table2``, ``table3``), transcribed as data.
     """
 
@@ -140,6 +141,7 @@ class ReportConfig:
     cl_runs: list[Any] = field(default_factory=list)
     algorithm_runs: dict[str, Any] = field(default_factory=dict)
     latency: str | None = None
+    decisions: str | None = None
     planners: list[str] = field(default_factory=list)
     paper: dict[str, Any] = field(default_factory=dict)
 

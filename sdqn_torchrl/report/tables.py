@@ -289,6 +289,7 @@ def _section_table3(cfg) -> list[str]:
         ],
         body,
     )
+    lines += _decision_latency(cfg)
     paper = cfg.paper.get("table3", [])
     if paper:
         lines += [
@@ -301,6 +302,77 @@ def _section_table3(cfg) -> list[str]:
             [[r["agvs"], r["model"], r["device"], r["energy_mJ"], r["latency_ms"]] for r in paper],
         )
     return lines
+
+
+def _decision_latency(cfg) -> list[str]:
+    """Latency per decision *with* the PIBT shield (rows of ``cfg.decisions``) beside the energy
+    estimate: the shield runs on the host CPU next to the chip, and per warehouse step it plans
+    for every AGV, so a per-decision figure that leaves it out understates the deployed cost."""
+    path = Path(cfg.decisions) if getattr(cfg, "decisions", None) else None
+    title = ["### Per decision including the PIBT shield (host CPU)", ""]
+    if path is None or not path.is_file():
+        return title + [f"Decision latency with the shield: {NOT_RUN}.", ""]
+    data = json.loads(path.read_text())
+    speck = {
+        str(r["agvs"]): 1e3 * float(r["latency_ms"])
+        for r in cfg.paper.get("table3", [])
+        if r.get("device") == "Speck"
+    }
+    body = []
+    for row in data["rows"]:
+        if row["shield"] != "pibt" or row["policy"] not in ("ann", "snn"):
+            continue
+        agvs, jobs = int(row["agvs"]), int(row["jobs"])
+        per_decision = 1e3 / (jobs * agvs)  # ms per batched step -> us per AGV decision
+        net_us = row["network_ms_per_step"] * per_decision
+        shield_us = row["planner_or_shield_ms_per_step"] * per_decision
+        run = _first_with(run_dirs(cfg.fleet_runs.get(str(agvs))), "export/export.json")
+        energy = {}
+        if run is not None:
+            energy = json.loads((run / "export" / "export.json").read_text()).get("energy", {})
+        est = {
+            e["model"]: e["estimated_uJ"]
+            for e in energy.get("estimates", [])
+            if not isinstance(e["estimated_uJ"], list)
+        }
+        body.append(
+            [
+                agvs,
+                row["policy"].upper(),
+                f"{net_us:,.1f}",
+                f"{shield_us:,.1f}",
+                f"{net_us + shield_us:,.1f}",
+                f"{100 * shield_us / (net_us + shield_us):.1f}%",
+                f"{row['planner_or_shield_ms_per_step'] * 1e3 / jobs:,.1f}",
+                _fmt(est.get(row["policy"].upper())),
+                _fmt(speck.get(str(agvs)), digits=0) if row["policy"] == "snn" else "-",
+            ]
+        )
+    header = data.get("header", {})
+    lines = title + [
+        "Measured on this machine's CPU by the comparison script (test jobs, one batch; "
+        f"{header.get('cpu', 'CPU not recorded')}, {header.get('threads', '?')} thread(s)): the "
+        "network's time per AGV decision (the SNN simulated by sinabs on the CPU, not on a chip) "
+        "and the shield's (PIBT, which plans all AGVs of a warehouse in one call). The energy "
+        "ESTIMATE covers the network only; the shield's CPU energy is not estimated. The paper's "
+        "Speck latency is its published figure, beside the shield time a deployment adds to it.",
+        "",
+    ]
+    lines += _table(
+        [
+            "AGVs",
+            "network",
+            "network us / decision (CPU)",
+            "shield us / decision",
+            "total us / decision",
+            "shield share",
+            "shield us / warehouse step",
+            "ESTIMATED network uJ (45 nm)",
+            "paper's Speck latency (us, published)",
+        ],
+        body,
+    )
+    return lines + [f"Source: `{path}`.", ""]
 
 
 def _section_planners(cfg) -> list[str]:

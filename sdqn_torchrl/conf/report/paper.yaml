@@ -45,6 +45,8 @@ algorithm_runs:
   A2C: {cl: 10, eval_csv: results/algo_compare/a2c_cl10/eval.csv}
 
 latency: results/snn_latency.md
+# network and shield time per decision on the test jobs (benchmarks/learned_vs_planners.py)
+decisions: results/learned_vs_planners.json
 # planner tables, then the learned fleets against the planners on the same test jobs
 # (benchmarks/learned_vs_planners.py) and the shielded DDQN curves (benchmarks/shielded_curve.py)
 planners:
