@@ -53,8 +53,10 @@ class EvalConfig:
     # steps uses PIBT's distance order and top priority until its next goal (null: off)
     pibt_stall_fallback: int | None = 16
     # with pibt_mode=minimal: a proposal must also keep the dead-end-zone rule to be executed
-    # unchanged (false: only PIBT's own moves keep it; no completeness argument then)
-    pibt_strict_zones: bool = True
+    # unchanged (true); false: only PIBT's own moves keep it (no completeness argument then);
+    # after_stall: trusted until an AGV of the env stalls, strict for the rest of the job (a typed
+    # bool | str union is not expressible in OmegaConf, hence Any; SafetyFilter checks it)
+    pibt_strict_zones: Any = True
     output_suffix: str = ""  # sdqn-eval writes evaluation<suffix>.json / shields<suffix>.json, .md
 
 

@@ -43,10 +43,15 @@ def pibt_options(cfg: Any) -> dict:
         'minimal'
     """
     ev = cfg.eval
+    strict = getattr(ev, "pibt_strict_zones", True)
+    if strict not in (True, False, "after_stall"):
+        raise ValueError(
+            f"eval.pibt_strict_zones must be true, false or after_stall, got {strict!r}"
+        )
     return {
         "pibt_mode": getattr(ev, "pibt_mode", "minimal"),
         "pibt_stall_fallback": getattr(ev, "pibt_stall_fallback", 16),
-        "pibt_strict_zones": getattr(ev, "pibt_strict_zones", True),
+        "pibt_strict_zones": strict,
     }
 
 

@@ -132,3 +132,27 @@ def test_train_dqn_through_the_shield_trains_and_collides_nowhere(tmp_path, tiny
     summary = train_dqn(cfg, tmp_path)
     assert summary["updates"] > 0
     assert summary["collisions"] == 0.0
+
+
+@pytest.mark.parametrize("strict", [True, False, "after_stall"])
+def test_the_shields_zone_strictness_is_a_config_key(strict):
+    from omegaconf import OmegaConf
+
+    from sdqn_torchrl.training.env_factory import pibt_options
+
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(TrainConfig), {"eval": {"pibt_strict_zones": strict}}
+    )
+    assert pibt_options(cfg)["pibt_strict_zones"] == strict
+
+
+def test_an_unknown_zone_strictness_is_an_error_naming_the_key():
+    from omegaconf import OmegaConf
+
+    from sdqn_torchrl.training.env_factory import pibt_options
+
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(TrainConfig), {"eval": {"pibt_strict_zones": "often"}}
+    )
+    with pytest.raises(ValueError, match="eval.pibt_strict_zones must be true, false or after"):
+        pibt_options(cfg)
