@@ -3,7 +3,10 @@
 For every fleet size of ``--agvs`` (``paper`` layout) and on one set of test jobs (the repo's
 ``test`` job stream, base seed ``--job-seed``, ``--jobs`` warehouses in one batch), the rows:
 
-* ``pibt``: PIBT alone (:func:`sdqn_torchrl.modules.planners.make_planner`);
+* ``pibt``: PIBT alone (:func:`sdqn_torchrl.modules.planners.make_planner`); with
+  ``--planner-seeds N``, one row per seed ``cfg.seed .. cfg.seed + N - 1`` (PIBT breaks ties
+  among equal-distance moves at random, so one seed is one sample of the planner) and a line
+  under the table with their mean and range, the figure a learned row is compared with;
 * ``token_passing``: token passing alone; ``token_passing_zones``: token passing that plans
   within the shield's dead-end-zone rule (``make_planner("token_passing_zones")``);
 * ``ann``: the trained DAgger network (the teacher, ``policy.pt``) behind each shield of
@@ -347,8 +350,11 @@ def markdown(rows: list[dict], header: dict) -> str:
         if shield == "pibt" and r["pibt_age_fallback"] is not None:
             shield = f"pibt (K={r['pibt_age_fallback']})"
         d = r["decisions_per_step"]
+        policy = r["policy"]
+        if r.get("planner_seed") is not None and r.get("planner_seeds", 1) > 1:
+            policy = f"{policy} (seed {r['planner_seed']})"
         lines.append(
-            f"| {r['agvs']} | {r['policy']} | {shield} | {r['jobs']} ({r['jobs_fingerprint']}) "
+            f"| {r['agvs']} | {policy} | {shield} | {r['jobs']} ({r['jobs_fingerprint']}) "
             f"| {100 * r['completion_degree']:.2f}% | {r['finished']}/{r['jobs']} "
             f"| {_num(r['action_length'], 1)} | {_num(r['makespan'], 1)} | {r['collisions']} "
             f"| {_num(100 * r['override_rate'], 2) + '%' if r['shield'] != 'none' else '-'} "
@@ -356,6 +362,7 @@ def markdown(rows: list[dict], header: dict) -> str:
             f"| {r['decision_ms_per_step']:.2f} | {_us(r['network_ms_per_step'], d)} "
             f"| {_us(r['decision_ms_per_step'], d)} | {r['rest_ms_per_step']:.2f} |"
         )
+    lines += seed_summary(rows)
     lines += [
         "",
         "Action length: the sum of the actions (waits included) of AGVs that have a task, until "
@@ -370,6 +377,31 @@ def markdown(rows: list[dict], header: dict) -> str:
         "Timings on a shared machine: compare within a run.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def seed_summary(rows: list[dict]) -> list[str]:
+    """One line per fleet size and seeded planner run with several seeds: the mean action
+    length over the seeds and its range (finished jobs only; seeds with an unfinished job are
+    named, not averaged)."""
+    groups: dict[tuple[int, str], list[dict]] = {}
+    for r in rows:
+        if r.get("planner_seeds", 1) > 1:
+            groups.setdefault((r["agvs"], r["policy"]), []).append(r)
+    lines = []
+    for (agvs, policy), group in groups.items():
+        full = [r for r in group if r["finished"] == r["jobs"]]
+        lengths = [r["action_length"] for r in full]
+        text = (
+            f"mean action length {sum(lengths) / len(lengths):,.1f} "
+            f"(range {min(lengths):,.1f} to {max(lengths):,.1f})"
+            if lengths
+            else "no seed finished every job"
+        )
+        missing = [str(r["planner_seed"]) for r in group if r["finished"] != r["jobs"]]
+        if missing:
+            text += f"; seeds with an unfinished job: {', '.join(missing)}"
+        lines.append(f"- {agvs} AGVs, {policy} over {len(group)} seeds: {text}.")
+    return ["", *lines] if lines else []
 
 
 def parse_sources(items: list[str], overrides: list[str]) -> dict[int, FleetSource]:
@@ -415,8 +447,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--stall-steps", type=int, default=None, help="default: the evaluation's")
     parser.add_argument("--source", action="append", default=[], metavar="N=DIR")
     parser.add_argument("--override", action="append", default=[], metavar="N=KEY=VALUE")
+    parser.add_argument(
+        "--planner-seeds",
+        type=int,
+        default=1,
+        help="PIBT rows per fleet size, seeds cfg.seed .. cfg.seed + N - 1 (its random tie breaks)",
+    )
     parser.add_argument("--out", default="results/learned_vs_planners.md")
     args = parser.parse_args(argv)
+    if args.planner_seeds < 1:
+        raise SystemExit(f"--planner-seeds must be >= 1, got {args.planner_seeds}")
     torch.set_num_threads(1)
     command = "python benchmarks/learned_vs_planners.py " + shlex.join(
         sys.argv[1:] if argv is None else argv
@@ -476,17 +516,25 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 for k, v in nets.items()
             },
         }
-        plan = [(p, None) for p in args.policies if p in PLANNER_ROWS]
-        plan += [(p, s) for p in args.policies if p not in PLANNER_ROWS for s in args.shields]
-        for name, shield in plan:
+        seeds = range(int(cfg.seed), int(cfg.seed) + args.planner_seeds)
+        plan = [
+            (p, None, seed)
+            for p in args.policies
+            if p in PLANNER_ROWS
+            for seed in (seeds if p == "pibt" else [None])
+        ]
+        plan += [(p, s, None) for p in args.policies if p not in PLANNER_ROWS for s in args.shields]
+        for name, shield, seed in plan:
             if name in PLANNER_ROWS:
                 from sdqn_torchrl.modules.planners import make_planner
 
-                kwargs = {"seed": int(cfg.seed)} if name == "pibt" else {}
+                kwargs = {"seed": seed} if seed is not None else {}
                 policy = make_planner(name, cfg.env.layout, **kwargs)
             else:
                 policy = nets[name]["policy"]
             row = run_row(cfg, name, shield, policy, args.stall_steps)
+            if seed is not None:
+                row.update(planner_seed=seed, planner_seeds=args.planner_seeds)
             rows.append(row)
             print(
                 {

@@ -79,3 +79,33 @@ def test_missing_network_names_the_folder(script, tmp_path):
     message = str(err.value)
     assert "policy.pt" in message and "snn.json" in message
     assert not (tmp_path / "x.md").exists()  # nothing ran
+
+
+def test_planner_seeds_give_one_pibt_row_per_seed_and_their_mean(script, tmp_path):
+    out = tmp_path / "seeds.md"
+    rows = script.main(
+        ["--agvs", "2", "--jobs", "2", "--max-steps", "30", "--policies", "pibt",
+         "--planner-seeds", "3", "--out", str(out)]
+    )  # fmt: skip
+    assert [r["planner_seed"] for r in rows] == [0, 1, 2]  # cfg.seed = 0 onwards
+    assert len({r["jobs_fingerprint"] for r in rows}) == 1  # every seed plays the same jobs
+    text = out.read_text()
+    assert "| 2 | pibt (seed 1) | none |" in text
+    # 30 steps finish no job: the summary says so instead of averaging nothing
+    assert "- 2 AGVs, pibt over 3 seeds: no seed finished every job" in text
+    with pytest.raises(SystemExit, match="--planner-seeds must be >= 1"):
+        script.main(["--agvs", "2", "--policies", "pibt", "--planner-seeds", "0"])
+
+
+def test_seed_summary_averages_the_seeds_that_finished_every_job(script):
+    base = {"agvs": 8, "policy": "pibt", "jobs": 10, "planner_seeds": 3}
+    rows = [
+        {**base, "planner_seed": 0, "finished": 10, "action_length": 4000.0},
+        {**base, "planner_seed": 1, "finished": 10, "action_length": 4100.0},
+        {**base, "planner_seed": 2, "finished": 9, "action_length": 3000.0},
+    ]
+    (line,) = [ln for ln in script.seed_summary(rows) if ln]
+    assert line == (
+        "- 8 AGVs, pibt over 3 seeds: mean action length 4,050.0 (range 4,000.0 to 4,100.0); "
+        "seeds with an unfinished job: 2."
+    )
