@@ -71,7 +71,7 @@ class RMFSGymEnv(gymnasium.Env):
         num_agvs: number of AGVs.
         max_steps: steps after which the episode is truncated.
         num_actions: 5 (with "stay") or 4.
-        goal_reward / collision_reward / station_assignment: as in ``RMFSEnv``.
+        goal_reward / collision_reward / station_assignment / mask_stranding: as in ``RMFSEnv``.
         channels: observation planes (names of :data:`sdqn_torchrl.transforms.encoding.CHANNELS`).
         pod_map: add the pod-map plane.
         observation: ``"planes"`` (a ``Box``) or ``"dict"``.
@@ -102,6 +102,7 @@ class RMFSGymEnv(gymnasium.Env):
         goal_reward: float = 1.0,
         collision_reward: float = -1.0,
         station_assignment: str = "random",
+        mask_stranding: bool = True,
         channels: Sequence[str] = _PAPER_CHANNELS,
         pod_map: bool = False,
         observation: str = "planes",
@@ -128,6 +129,7 @@ class RMFSGymEnv(gymnasium.Env):
             goal_reward=goal_reward,
             collision_reward=collision_reward,
             station_assignment=station_assignment,
+            mask_stranding=mask_stranding,
             seed=0,
         )
         self.layout = self.sim.layout
