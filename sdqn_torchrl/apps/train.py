@@ -4,6 +4,7 @@ Examples::
 
     sdqn-train experiment=guided_1agv
     sdqn-train algo=ppo collision.limit=10
+    sdqn-train algo=vdn env.num_agvs=2
     sdqn-train -m env.num_agvs=1,2 collision.limit=1,40 seed=0,1 hydra/launcher=local_parallel
     sdqn-train experiment=paper_1agv resume=outputs/paper_1agv/<run dir>
 """
@@ -39,7 +40,13 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
         from sdqn_torchrl.training.policy_gradient import train_policy_gradient
 
         return train_policy_gradient(cfg, run_dir)
-    raise ValueError(f"algo.name must be one of ddqn, dueling_dqn, ppo, a2c; got {cfg.algo.name!r}")
+    if cfg.algo.name == "vdn":
+        from sdqn_torchrl.training.vdn import train_vdn
+
+        return train_vdn(cfg, run_dir)
+    raise ValueError(
+        f"algo.name must be one of ddqn, dueling_dqn, ppo, a2c, vdn; got {cfg.algo.name!r}"
+    )
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")

@@ -23,6 +23,7 @@ from sdqn_torchrl.config.algo import (
     GuidedDDQNConfig,
     PolicyGradientConfig,
     PPOConfig,
+    VDNConfig,
     check_algo,
 )
 from sdqn_torchrl.config.env import (
@@ -57,6 +58,7 @@ __all__ = [
     "PolicyGradientConfig",
     "PPOConfig",
     "A2CConfig",
+    "VDNConfig",
     "check_algo",
     "EvalConfig",
     "LoggerConfig",

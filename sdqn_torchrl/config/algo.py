@@ -36,6 +36,7 @@ __all__ = [
     "PolicyGradientConfig",
     "PPOConfig",
     "A2CConfig",
+    "VDNConfig",
     "DQNName",
     "LossFunction",
     "TargetUpdate",
@@ -58,6 +59,10 @@ class PPOName(StrEnum):
 
 class A2CName(StrEnum):
     a2c = "a2c"
+
+
+class VDNName(StrEnum):
+    vdn = "vdn"
 
 
 class LossFunction(StrEnum):
@@ -234,6 +239,30 @@ class A2CConfig(PolicyGradientConfig):
     frames_per_batch: int = 512
 
 
+@dataclass
+class VDNConfig(AlgoConfig):
+    """``algo=vdn``: value decomposition (torchrl ``VDNMixer`` + ``QMixerLoss``).
+
+    One Q-network shared by all AGVs; the team's value is the sum of the AGVs' chosen values,
+    trained with DQN on the team reward (the sum of the AGVs' rewards) until the warehouse's
+    episode ends. The replay holds whole-warehouse transitions (every AGV's planes), so
+    ``buffer_size`` counts ``num_agvs`` times the planes of a DDQN sample.
+    """
+
+    name: VDNName = VDNName.vdn
+    init_random_frames: int = 2_000
+    buffer_size: int = 20_000
+    batch_size: int = 32
+    updates_per_batch: int = 2
+    loss_function: LossFunction = LossFunction.smooth_l1
+    target_update: TargetUpdate = TargetUpdate.hard
+    hard_update_interval: int = 300
+    tau: float = 0.005
+    eps_start: float = 1.0
+    eps_end: float = 0.02
+    eps_frames: int = 60_000
+
+
 #: ``conf/algo/<option>.yaml`` -> its schema (registered as ``schema/algo/<option>``)
 ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     "ddqn": DDQNConfig,
@@ -241,6 +270,7 @@ ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     "dueling_dqn": DuelingDQNConfig,
     "ppo": PPOConfig,
     "a2c": A2CConfig,
+    "vdn": VDNConfig,
 }
 
 
