@@ -6,13 +6,18 @@ and validates the result; :func:`block_grid` builds the cells.
 
 from __future__ import annotations
 
+import random
 from collections.abc import Sequence
 
 import torch
 
 from sdqn_torchrl.envs.layout import AISLE, POD, STATION, LayoutError
 
-__all__ = ["block_grid"]
+__all__ = ["block_grid", "random_grid_args"]
+
+# block shapes whose every spot has an aisle neighbour (no block more than two spots wide in
+# both directions), the paper's 2x2 first
+_BLOCK_SHAPES = ((2, 2), (1, 2), (2, 1), (1, 3), (3, 1), (2, 3), (3, 2), (1, 1), (2, 4), (4, 2))
 
 
 def block_grid(
@@ -99,3 +104,40 @@ def block_grid(
     if len(set(start)) != len(start):
         raise LayoutError(f"layout {name!r}: start cells must be distinct, got {start}")
     return cells, tuple(start), name
+
+
+def random_grid_args(seed: int, min_size: int = 16, max_size: int = 64) -> dict:
+    """Keyword arguments of a random :func:`block_grid` map with both sides in the size range.
+
+    Block shape, aisle width (1, or 2 one time in four), block counts (at least two block
+    columns, so that there is a station), the number of stations (1 to one per interior column
+    aisle) and every possible start cell are drawn from ``random.Random(seed)``.
+
+    Examples:
+        >>> args = random_grid_args(0, 16, 24)
+        >>> cells, start, name = block_grid(**args)
+        >>> all(16 <= side <= 24 for side in cells.shape) and len(start) >= 1
+        True
+    """
+    if not 3 <= min_size <= max_size:
+        raise LayoutError(f"need 3 <= min_size <= max_size, got {min_size}, {max_size}")
+    rng = random.Random(seed)
+    for _ in range(1000):
+        bh, bw = rng.choice(_BLOCK_SHAPES)
+        w = 2 if rng.random() < 0.25 else 1
+        # side = blocks * (block + w) + w within [min_size, max_size]
+        rows = range(max(1, -(-(min_size - w) // (bh + w))), (max_size - w) // (bh + w) + 1)
+        cols = range(max(2, -(-(min_size - w) // (bw + w))), (max_size - w) // (bw + w) + 1)
+        if len(rows) and len(cols):
+            block_rows, block_cols = rng.choice(rows), rng.choice(cols)
+            return {
+                "block_rows": block_rows,
+                "block_cols": block_cols,
+                "block_shape": (bh, bw),
+                "aisle_width": w,
+                "stations": rng.randint(1, block_cols - 1),
+                # every start position: an aisle cell above each pod column
+                "start_cells": block_rows * block_cols * bw,
+                "name": f"random_{seed}",
+            }
+    raise LayoutError(f"no block map has both sides in [{min_size}, {max_size}]")

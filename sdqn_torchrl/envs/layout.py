@@ -157,7 +157,8 @@ class WarehouseLayout:
         likewise ``W``). Picking stations replace cells of the bottom aisle row where the column
         aisles end, as in the paper's map; AGV start cells lie on the horizontal aisles above
         pod columns, top aisle first. ``WarehouseLayout.grid(5, 5)`` is the shipped ``paper``
-        map. The result is validated (:meth:`validate`); :meth:`to_ascii` gives its text.
+        map. The result is validated (:meth:`validate`, with ``station_assignment="random"``: every
+        pod spot has a loaded round trip to every station); :meth:`to_ascii` gives its text.
 
         Args:
             block_rows / block_cols: number of pod blocks down / across.
@@ -187,7 +188,29 @@ class WarehouseLayout:
         cells, start, name = block_grid(
             block_rows, block_cols, block_shape, aisle_width, stations, start_cells, name
         )
-        return cls(cells, tuple(start), name).validate()
+        # validated for RMFSEnv's default random station assignment: explicit station cells can
+        # cut pods off from some stations, which would leave random jobs unfinishable
+        return cls(cells, tuple(start), name).validate(station_assignment="random")
+
+    @classmethod
+    def random_grid(cls, seed: int, min_size: int = 16, max_size: int = 64) -> WarehouseLayout:
+        """A random :meth:`grid` map with both sides in ``[min_size, max_size]``.
+
+        Draws the block shape (any shape whose spots all have an aisle neighbour), the aisle
+        width (1, or 2 one time in four), the block counts, the number of stations and uses
+        every start position (an aisle cell above each pod column), from ``seed`` alone: the
+        same seed gives the same map. Property tests and benchmarks of the planners use it.
+
+        Examples:
+            >>> layout = WarehouseLayout.random_grid(3, 16, 32)
+            >>> all(16 <= side <= 32 for side in layout.shape)
+            True
+            >>> torch.equal(layout.grid, WarehouseLayout.random_grid(3, 16, 32).grid)
+            True
+        """
+        from sdqn_torchrl.envs._layout_generator import random_grid_args
+
+        return cls.grid(**random_grid_args(seed, min_size, max_size))
 
     @classmethod
     def load(cls, spec: str | Path | WarehouseLayout) -> WarehouseLayout:
@@ -405,13 +428,20 @@ class WarehouseLayout:
                     f"AGV from any pod spot; give it an aisle neighbour"
                 )
         if station_assignment == "random" and not bool(round_trip.all()):
-            p, s = (~round_trip).nonzero()[0].tolist()
-            (r, c), (sr, sc) = pods[p].tolist(), stations[s].tolist()
+            # every pair the env may draw: name them all (the first few), not just one
+            missing = (~round_trip).nonzero().tolist()
+            shown = [
+                f"pod spot {tuple(pods[p].tolist())} -> station {tuple(stations[s].tolist())}"
+                for p, s in missing[:5]
+            ]
+            more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+            (r, c), (sr, sc) = pods[missing[0][0]].tolist(), stations[missing[0][1]].tolist()
             raise LayoutError(
                 f"layout {self.name!r}: pod spot ({r}, {c}) has no loaded route to picking "
                 f"station ({sr}, {sc}) and back, but station_assignment='random' may send it "
-                f"there (loaded AGVs only use aisles): connect the two by an aisle, or use "
-                f"station_assignment=nearest"
+                f"there (loaded AGVs only use aisles); {len(missing)} unreachable pod-station "
+                f"pairs: {', '.join(shown)}{more}. Connect each pod spot's aisles to those "
+                f"stations, or use station_assignment=nearest"
             )
         return self
 
