@@ -42,9 +42,11 @@ def run_job(layout: WarehouseLayout, num_agvs: int, seed: int) -> tuple[bool, in
 
 
 @pytest.mark.xfail(
-    reason="dense fleets on small maps with one or two stations still jam: rule (c) removes the "
-    "spot-zone deadlock, not every one (the failing seeds are in the assertion message)",
-    strict=False,
+    reason="known deadlocks: dense fleets on small generated maps with one or two stations jam "
+    "(loaded AGVs lifting beside a held dead-end zone wall in the AGV the zone's holder must "
+    "push); the failing seeds are in the assertion message. Strict: a fix makes this XPASS, "
+    "then drop the marker",
+    strict=True,
 )
 def test_pibt_finishes_every_job_on_200_generated_layouts():
     torch.set_num_threads(1)
