@@ -25,6 +25,9 @@ commands:
   - run: nice -n 5 python benchmarks/learned_vs_planners.py --agvs 2 --jobs 10 --policies pibt token_passing ann --shields pibt --planner-seeds 5 --source 2=results/shielded_rl/from_scratch_2agv --override 2=eval.pibt_mode=replan --override 2=eval.pibt_age_fallback=null --out results/shielded_rl/test_jobs_2agv.md
     writes: [shielded_rl/test_jobs_2agv.md, shielded_rl/test_jobs_2agv.json]
     note: from_scratch_2agv is an sdqn-archive copy of sdqn-train experiment=shielded_2agv algo.total_frames=400000 eval.every_frames=50000 checkpoint_every_frames=50000
+  - run: nice -n 5 python benchmarks/learned_vs_planners.py --agvs 4 --jobs 10 --policies pibt token_passing ann --shields pibt --planner-seeds 5 --source 4=results/shielded_rl/from_scratch_4agv --override 4=eval.pibt_mode=replan --override 4=eval.pibt_age_fallback=null --out results/shielded_rl/test_jobs_4agv.md
+    writes: [shielded_rl/test_jobs_4agv.md, shielded_rl/test_jobs_4agv.json]
+    note: from_scratch_4agv is an sdqn-archive copy of sdqn-train experiment=shielded_4agv algo.total_frames=500000 eval.every_frames=50000 checkpoint_every_frames=50000 hydra.run.dir=runs/shielded_4agv
   - run: python benchmarks/quickstart_time.py --seeds 0 1 2 --out results/quickstart.md
     writes: [quickstart.md]
     note: the README's main job timed over three seeds on an idle machine; quickstart/ holds an earlier run's archived artefacts
