@@ -5,6 +5,8 @@ Examples::
     sdqn-train experiment=guided_1agv
     sdqn-train algo=ppo collision.limit=10
     sdqn-train algo=vdn env.num_agvs=2
+    sdqn-train algo=qmix env.num_agvs=2
+    sdqn-train algo=mappo env.num_agvs=2
     sdqn-train -m env.num_agvs=1,2 collision.limit=1,40 seed=0,1 hydra/launcher=local_parallel
     sdqn-train experiment=paper_1agv resume=outputs/paper_1agv/<run dir>
 """
@@ -36,7 +38,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
         from sdqn_torchrl.training import train_dqn
 
         return train_dqn(cfg, run_dir)
-    if cfg.algo.name in ("ppo", "a2c"):
+    if cfg.algo.name in ("ppo", "ippo", "mappo", "a2c"):
         from sdqn_torchrl.training.policy_gradient import train_policy_gradient
 
         return train_policy_gradient(cfg, run_dir)
@@ -44,8 +46,13 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
         from sdqn_torchrl.training.vdn import train_vdn
 
         return train_vdn(cfg, run_dir)
+    if cfg.algo.name == "qmix":
+        from sdqn_torchrl.training.qmix import train_qmix
+
+        return train_qmix(cfg, run_dir)
     raise ValueError(
-        f"algo.name must be one of ddqn, dueling_dqn, ppo, a2c, vdn; got {cfg.algo.name!r}"
+        "algo.name must be one of ddqn, dueling_dqn, ppo, ippo, mappo, a2c, vdn, qmix; got "
+        f"{cfg.algo.name!r}"
     )
 
 

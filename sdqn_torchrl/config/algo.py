@@ -37,6 +37,9 @@ __all__ = [
     "PPOConfig",
     "A2CConfig",
     "VDNConfig",
+    "QMIXConfig",
+    "IPPOConfig",
+    "MAPPOConfig",
     "DQNName",
     "LossFunction",
     "TargetUpdate",
@@ -63,6 +66,18 @@ class A2CName(StrEnum):
 
 class VDNName(StrEnum):
     vdn = "vdn"
+
+
+class QMIXName(StrEnum):
+    qmix = "qmix"
+
+
+class IPPOName(StrEnum):
+    ippo = "ippo"
+
+
+class MAPPOName(StrEnum):
+    mappo = "mappo"
 
 
 class LossFunction(StrEnum):
@@ -263,6 +278,44 @@ class VDNConfig(AlgoConfig):
     eps_frames: int = 60_000
 
 
+@dataclass
+class QMIXConfig(VDNConfig):
+    """``algo=qmix``: monotonic mixing on the global state (torchrl ``QMixer`` + ``QMixerLoss``).
+
+    VDN's keys and loop; the sum is replaced by torchrl's ``QMixer``, whose hypernetwork reads
+    the warehouse's global state (:mod:`sdqn_torchrl.training.global_state`) and has
+    ``mixing_embed_dim`` hidden units. The replay also holds the state (``3 * num_agvs + 1``
+    boolean planes per warehouse-step, twice: now and next).
+    """
+
+    name: QMIXName = QMIXName.qmix
+    mixing_embed_dim: int = 32
+
+
+@dataclass
+class IPPOConfig(PPOConfig):
+    """``algo=ippo``: independent PPO (``ClipPPOLoss`` + GAE), a decentralised critic.
+
+    PPO's keys and loop: one actor and one critic shared by all AGVs, the critic sees each AGV's
+    own planes only, as ``algo=ppo`` does; the name marks it as the multi-agent baseline MAPPO
+    differs from by its critic alone.
+    """
+
+    name: IPPOName = IPPOName.ippo
+
+
+@dataclass
+class MAPPOConfig(PPOConfig):
+    """``algo=mappo``: PPO with a centralised critic (``ClipPPOLoss`` + GAE).
+
+    IPPO's keys and loop, with a critic that sees, for each AGV, its own planes and the
+    warehouse's global state (:mod:`sdqn_torchrl.training.global_state`) stacked as channels;
+    the actor stays decentralised (each AGV's own planes), so the trained policy runs as IPPO's.
+    """
+
+    name: MAPPOName = MAPPOName.mappo
+
+
 #: ``conf/algo/<option>.yaml`` -> its schema (registered as ``schema/algo/<option>``)
 ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     "ddqn": DDQNConfig,
@@ -271,6 +324,9 @@ ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     "ppo": PPOConfig,
     "a2c": A2CConfig,
     "vdn": VDNConfig,
+    "qmix": QMIXConfig,
+    "ippo": IPPOConfig,
+    "mappo": MAPPOConfig,
 }
 
 
