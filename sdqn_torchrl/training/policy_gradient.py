@@ -1,10 +1,26 @@
-"""PPO and advantage actor-critic baselines on TorchRL (the paper's "DQN Alternatives").
+"""PPO and advantage actor-critic on TorchRL: the paper's "DQN Alternatives", IPPO and MAPPO.
 
 The whole loop is :func:`train_policy_gradient`, on the same skeleton as
 :func:`~sdqn_torchrl.training.train_dqn` (:class:`~sdqn_torchrl.training.loop.TrainingRun`):
 the same env (``CollisionAllowance`` + ``DistanceShaping`` + ``BinaryMapEncoder``), the same
 binary planes and the paper's network topology for the actor (:class:`PaperActorNet`, logits)
 and the critic (:class:`PaperValueNet`). One actor and one critic are shared by all AGVs.
+
+The critic decides the multi-agent flavour; the actor is the same decentralised one for all
+(each AGV acts on its own planes, so the trained policy runs, converts and exports as PPO's):
+
+* ``algo=ppo``, ``algo=ippo`` (independent PPO), ``algo=a2c``: a decentralised critic, each
+  AGV's value from its own planes.
+* ``algo=mappo``: a centralised critic (:class:`CentralisedCritic`), each AGV's value from its
+  own planes and the warehouse's global state
+  (:func:`~sdqn_torchrl.training.global_state.warehouse_state`) stacked as channels: the
+  agent-specific global state, which tells the critic both the whole map and which AGV it
+  values. The state is rendered from the collected batch (:func:`add_agent_state`), so the env
+  and the evaluation stay the same as PPO's.
+
+The actor is the repository's :class:`PaperActorNet` rather than torchrl's
+``MultiAgentConvNet``: with shared parameters the two compute the same thing, and the paper's
+topology is what the evaluation, SNN conversion and export stages load from ``policy.pt``.
 
 Per batch: the :class:`~torchrl.collectors.Collector` returns ``[N, T]`` (warehouses x steps);
 :class:`~torchrl.objectives.value.GAE` runs over the time dimension with the per-agent
@@ -41,9 +57,13 @@ from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
 from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint
 from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
+from sdqn_torchrl.training.global_state import STATE, add_global_state, state_channels
 from sdqn_torchrl.training.loop import TrainingRun, check_batch, config_dict
 
 __all__ = [
+    "PPO_NAMES",
+    "CentralisedCritic",
+    "add_agent_state",
     "make_actor_critic",
     "make_pg_loss",
     "make_gae",
@@ -58,11 +78,66 @@ LOG_PROB = ("agents", "action_log_prob")  # torchrl 0.15 naming (composite_lp_ag
 VALUE = ("agents", "state_value")
 ADVANTAGE = ("agents", "advantage")
 VALUE_TARGET = ("agents", "value_target")
+AGENT_STATE = ("agents", STATE)  # the warehouse's state, seen from each AGV (MAPPO's critic)
+#: the ``algo.name`` values trained with ``ClipPPOLoss``
+PPO_NAMES = ("ppo", "ippo", "mappo")
 _AGENT_KEYS = {
     "reward": ("agents", "reward"),
     "done": ("agents", "done"),
     "terminated": ("agents", "terminated"),
 }
+
+
+class CentralisedCritic(nn.Module):
+    """MAPPO's critic: a value network over an AGV's own planes and the global state, stacked.
+
+    ``forward(observation [*B, C, H, W], state [*B, S, H, W]) -> [*B, 1]`` with any leading dims
+    (``[N, T, A]`` in GAE, ``[M]`` in a minibatch); ``value_net`` takes ``C + S`` channels.
+
+    Examples:
+        >>> import torch
+        >>> from sdqn_torchrl.modules import PaperValueNet
+        >>> critic = CentralisedCritic(PaperValueNet(5 + 7, (16, 16)))
+        >>> obs = torch.zeros(3, 2, 5, 16, 16, dtype=torch.bool)
+        >>> critic(obs, torch.zeros(3, 2, 7, 16, 16, dtype=torch.bool)).shape
+        torch.Size([3, 2, 1])
+    """
+
+    def __init__(self, value_net: nn.Module) -> None:
+        super().__init__()
+        self.value_net = value_net
+
+    def forward(self, observation: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.value_net(torch.cat([observation, state.to(observation.dtype)], dim=-3))
+
+    def architecture(self) -> dict:
+        """The value network's, marked centralised (a resumed run must match it)."""
+        return {**self.value_net.architecture(), "class": type(self).__name__}
+
+
+def add_agent_state(batch: TensorDictBase) -> TensorDictBase:
+    """Give every AGV the warehouse's global state: ``("agents", "state")``, now and next.
+
+    Renders :func:`~sdqn_torchrl.training.global_state.add_global_state` into ``batch`` (in
+    place) and shows it to each AGV as an expanded view ``[*B, A, S, H, W]`` (no copy until
+    :func:`agent_samples` flattens the agents), what :class:`CentralisedCritic` reads.
+
+    Examples:
+        >>> from sdqn_torchrl.config import TrainConfig
+        >>> from sdqn_torchrl.training import make_env
+        >>> cfg = TrainConfig()
+        >>> cfg.env.num_agvs = 2
+        >>> batch = add_agent_state(make_env(cfg, batch_size=3, seed=0).rollout(4))
+        >>> batch["agents", "state"].shape, batch["next", "agents", "state"].shape
+        (torch.Size([3, 4, 2, 7, 16, 16]), torch.Size([3, 4, 2, 7, 16, 16]))
+    """
+    add_global_state(batch)
+    for td in (batch, batch.get("next")):
+        state = td.get(STATE)
+        agents = td.get("agents")
+        per_agent = state.unsqueeze(-4).expand(*agents.batch_size, *state.shape[-3:])
+        agents.set(STATE, per_agent)
+    return batch
 
 
 def make_actor_critic(
@@ -72,7 +147,9 @@ def make_actor_critic(
 
     The actor reads ``("agents", "observation")`` ``[*B, A, C, H, W]`` and writes
     ``("agents", "logits" | "action" | "action_log_prob")``; the critic writes
-    ``("agents", "state_value")`` ``[*B, A, 1]``. Both nets use ``cfg.model.init`` for the trunk;
+    ``("agents", "state_value")`` ``[*B, A, 1]``, from the AGV's own planes, or with
+    ``algo.name == "mappo"`` (:class:`CentralisedCritic`) from them and ``("agents", "state")``
+    (:func:`add_agent_state`). Both nets use ``cfg.model.init`` for the trunk;
     the actor's last layer is then scaled by 0.01 so the untrained policy is close to uniform
     (standard PPO practice: a Kaiming-initialised head starts from a near-deterministic policy).
 
@@ -104,7 +181,9 @@ def make_actor_critic(
         actor_net.net[-2].weight.mul_(0.01)
         if actor_net.net[-2].bias is not None:
             actor_net.net[-2].bias.zero_()
-    value_net = PaperValueNet(in_channels, grid_shape, bias=cfg.model.bias)
+    centralised = str(cfg.algo.name) == "mappo"
+    critic_channels = in_channels + (state_channels(cfg.env.num_agvs) if centralised else 0)
+    value_net = PaperValueNet(critic_channels, grid_shape, bias=cfg.model.bias)
     if cfg.model.init == "default":  # PaperValueNet always starts from Kaiming; honour the config
         for layer in value_net.modules():
             if isinstance(layer, nn.Conv2d):
@@ -122,19 +201,25 @@ def make_actor_critic(
         return_log_prob=True,
         log_prob_key=LOG_PROB,
     )
-    critic = ValueOperator(value_net, in_keys=[OBS], out_keys=[VALUE])
+    if centralised:
+        critic = ValueOperator(
+            CentralisedCritic(value_net), in_keys=[OBS, AGENT_STATE], out_keys=[VALUE]
+        )
+    else:
+        critic = ValueOperator(value_net, in_keys=[OBS], out_keys=[VALUE])
     return actor, critic
 
 
 def make_pg_loss(cfg: Any, actor: ProbabilisticActor, critic: ValueOperator) -> LossModule:
-    """``ClipPPOLoss`` (``algo.name == "ppo"``) or ``A2CLoss`` (``"a2c"``) on the agent keys."""
+    """``ClipPPOLoss`` (``algo.name`` in :data:`PPO_NAMES`) or ``A2CLoss`` (``"a2c"``) on the
+    agent keys."""
     algo = cfg.algo
     common = dict(
         entropy_coeff=float(algo.entropy_coef),
         critic_coeff=float(algo.critic_coef),
         loss_critic_type="l2",
     )
-    if algo.name == "ppo":
+    if algo.name in PPO_NAMES:
         # advantages are standardised per minibatch: the shaped rewards are small and sparse
         loss = ClipPPOLoss(
             actor, critic, clip_epsilon=float(algo.clip_epsilon), normalize_advantage=True, **common
@@ -143,7 +228,7 @@ def make_pg_loss(cfg: Any, actor: ProbabilisticActor, critic: ValueOperator) -> 
         loss = A2CLoss(actor, critic, **common)
     else:
         raise ValueError(
-            f"train_policy_gradient handles algo.name 'ppo' or 'a2c', got {algo.name!r}"
+            f"train_policy_gradient handles algo.name ppo, ippo, mappo or a2c, got {algo.name!r}"
         )
     loss.set_keys(
         action=ACTION,
@@ -215,7 +300,7 @@ def agent_samples(batch: TensorDictBase) -> TensorDict:
 def train_policy_gradient(
     cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | None = None
 ) -> dict:
-    """Train a PPO or A2C agent (``cfg.algo.name``) on the RMFS env of ``cfg``; return the metrics.
+    """Train a PPO, IPPO, MAPPO or A2C agent (``cfg.algo.name``) on the RMFS env of ``cfg``.
 
     Writes to ``run_dir`` what :func:`~sdqn_torchrl.training.train_dqn` writes: ``checkpoints/``
     (rotated, plus one on SIGINT/SIGTERM and at the end), ``eval.csv``, ``learning_curve.png``,
@@ -224,7 +309,7 @@ def train_policy_gradient(
 
     Args:
         cfg: a :class:`~sdqn_torchrl.config.TrainConfig` (or Hydra's DictConfig of it) with
-            ``algo.name`` ``"ppo"`` or ``"a2c"``.
+            ``algo.name`` ``"ppo"``, ``"ippo"``, ``"mappo"`` or ``"a2c"``.
         run_dir: output directory.
         on_eval: callback receiving each evaluation row.
 
@@ -256,7 +341,7 @@ def train_policy_gradient(
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
     check_batch(cfg)
-    if algo.name == "ppo" and (algo.ppo_epochs < 1 or algo.minibatch_size < 1):
+    if algo.name in PPO_NAMES and (algo.ppo_epochs < 1 or algo.minibatch_size < 1):
         raise ValueError(
             f"PPO needs algo.ppo_epochs >= 1 and algo.minibatch_size >= 1, got "
             f"{algo.ppo_epochs} and {algo.minibatch_size}"
@@ -266,6 +351,7 @@ def train_policy_gradient(
     layout = env.base_env.layout
     actor, critic = make_actor_critic(cfg, env.full_action_spec_unbatched, layout.shape, device)
     actor_net, value_net = actor.module[0].module, critic.module
+    centralised = isinstance(value_net, CentralisedCritic)
     loss_module = make_pg_loss(cfg, actor, critic)
     gae = make_gae(cfg, critic)
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=algo.lr)
@@ -302,7 +388,7 @@ def train_policy_gradient(
 
     def update(samples: TensorDict) -> dict[str, float]:
         """PPO: epochs x shuffled minibatches; A2C: one step on the whole batch."""
-        if algo.name == "ppo":
+        if algo.name in PPO_NAMES:
             buffer.empty()  # on-policy: only this batch's samples
             buffer.extend(samples)
             steps = algo.ppo_epochs * math.ceil(len(samples) / algo.minibatch_size)
@@ -343,6 +429,8 @@ def train_policy_gradient(
                 frames = batch.numel()
                 run_state["frames"] += frames
                 run_state["episodes"] += int(batch.get(("next", "done")).sum())
+                if centralised:
+                    add_agent_state(batch)  # what the centralised critic reads, now and next
                 with torch.no_grad():
                     gae(batch)  # over the time dim of [N, T]; writes advantage, value_target
                 samples = agent_samples(batch)
