@@ -17,7 +17,7 @@ commands:
     writes: [teacher_behind_shield.md]
   - run: python benchmarks/teacher_behind_shield.py --agvs 8 --jobs 10 --teachers pibt token_passing token_passing_zones --no-old --out results/teacher_behind_shield_10jobs.md
     writes: [teacher_behind_shield_10jobs.md]
-  - run: python benchmarks/shielded_curve.py results/shielded_rl/from_scratch_8agv results/shielded_rl/finetune_8agv --out results/shielded_rl/curves.md
+  - run: python benchmarks/shielded_curve.py results/shielded_rl/from_scratch_2agv results/shielded_rl/from_scratch_4agv results/shielded_rl/from_scratch_8agv results/shielded_rl/finetune_8agv --out results/shielded_rl/curves.md
     writes: [shielded_rl/curves.md, shielded_rl/curves.png]
     note: the two run folders are sdqn-archive copies (ARCHIVE.json) of sdqn-train experiment=shielded_8agv and experiment=shielded_finetune_8agv collector=single, both stopped by SIGINT
   - run: nice python benchmarks/learned_vs_planners.py --agvs 8 --jobs 10 --policies pibt token_passing ann --shields pibt --source 8=results/shielded_rl/from_scratch_8agv --override 8=eval.pibt_mode=replan --override 8=eval.pibt_age_fallback=null --out results/shielded_rl/test_jobs_8agv.md
