@@ -6,7 +6,8 @@ from) and ``schema/algo/<option>`` (one per ``conf/algo/*.yaml``, :mod:`sdqn_tor
 so a wrong key, a key of another algorithm or a wrong type fails with Hydra's message before
 anything runs. The
 library functions take these dataclasses (or any object with the same attributes), so they can
-be called without Hydra.
+be called without Hydra. :func:`compose_run_config` (:mod:`sdqn_torchrl.config.run_config`) makes
+a run directory's recorded ``config.json`` the base of every stage that reads the run.
 """
 
 from __future__ import annotations
@@ -33,6 +34,16 @@ from sdqn_torchrl.config.env import (
     ModelConfig,
     ShapingConfig,
     StallConfig,
+)
+from sdqn_torchrl.config.run_config import (
+    INVOCATION_KEYS,
+    NETWORK_KEYS,
+    RUN_CONFIG_FILE,
+    RUN_KEYS,
+    RUN_SECTIONS,
+    command_line_keys,
+    compose_run_config,
+    read_run_config,
 )
 from sdqn_torchrl.config.stages import (
     CollectConfig,
@@ -72,6 +83,14 @@ __all__ = [
     "ReportConfig",
     "ArchiveConfig",
     "register_configs",
+    "RUN_CONFIG_FILE",
+    "RUN_SECTIONS",
+    "RUN_KEYS",
+    "NETWORK_KEYS",
+    "INVOCATION_KEYS",
+    "read_run_config",
+    "command_line_keys",
+    "compose_run_config",
 ]
 
 
