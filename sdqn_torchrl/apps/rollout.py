@@ -3,16 +3,17 @@
 The same overrides as every other app. ``policy=planner`` needs no run directory (``planner=
 shortest_path|pibt|token_passing``); ``policy=ann|student|snn`` reads the trained ANN
 (``source_checkpoint``: ``policy_best.pt`` when present, else ``policy.pt``) / ``student.pt`` /
-``snn.json`` from ``source=<run dir>`` (pass the run's ``experiment=`` as for
-``sdqn-eval``). ``rollout.safety_filter`` (default: as ``sdqn-eval``, on for the student and the
-SNN) and ``eval.safety_fallback=stay|best_safe`` choose the action check.
+``snn.json`` from ``source=<run dir>``, whose ``config.json`` is the base of the
+configuration as for ``sdqn-eval`` (:func:`~sdqn_torchrl.config.compose_run_config`).
+``rollout.safety_filter`` (default: as ``sdqn-eval``, on for the student and the SNN) and
+``eval.safety_fallback=stay|best_safe`` choose the action check.
 
 Examples::
 
     sdqn-rollout                                                # shortest-path planner, 1 AGV
     sdqn-rollout policy=planner planner=pibt env.num_agvs=8 rollout.steps=600
-    sdqn-rollout experiment=quickstart source=outputs/quickstart/<run> policy=snn
-    sdqn-rollout experiment=quickstart source=<run> policy=ann env.num_agvs=4 \\
+    sdqn-rollout source=outputs/quickstart/<run> policy=snn
+    sdqn-rollout source=<run> policy=ann env.num_agvs=4 \\
         rollout.safety_filter=true eval.safety_fallback=best_safe rollout.out=my/rollout
 """
 
@@ -145,6 +146,11 @@ def main(cfg: DictConfig) -> None:
         # the schema's default policy is "ann" (sdqn-eval); without a run directory the only
         # thing to watch is a planner
         cfg.policy = "planner"
+    if cfg.source and cfg.policy != "planner" and Path(cfg.source).is_dir():
+        from sdqn_torchrl.config import compose_run_config
+
+        # before the layout and the env are built: they are the run's
+        compose_run_config(cfg, Path(cfg.source))
     print(json.dumps(run_rollout(cfg, default_dir), indent=2))
 
 

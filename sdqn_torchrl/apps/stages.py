@@ -3,14 +3,19 @@
 
 ``sdqn-distill``, ``sdqn-convert``, ``sdqn-eval`` and ``sdqn-export`` work on the run directory
 given by ``source=`` (a directory written by ``sdqn-train`` or ``sdqn-pipeline``); each stage
-writes its artefacts there. ``sdqn-pipeline`` runs train -> collect -> distill -> convert ->
-evaluate -> export in Hydra's output directory and prints the summary table.
+writes its artefacts there. The run's ``config.json`` is the base of the stage's configuration
+(:func:`~sdqn_torchrl.config.compose_run_config`: the env, encoder, model and evaluation keys
+the network was trained with; command-line overrides win, one that contradicts the network is
+an error), so the training overrides are never repeated. ``sdqn-pipeline`` runs train ->
+collect -> distill -> convert -> evaluate -> export in Hydra's output directory (or continues
+``source=<run dir>``: a trained run's config is its base too) and prints the summary table.
 
 Examples::
 
     sdqn-pipeline experiment=quickstart
     sdqn-convert experiment=guided_1agv source=outputs/guided_1agv/<run> convert.first_layer_scale=5
-    sdqn-eval experiment=guided_1agv source=outputs/guided_1agv/<run> policy=snn
+    sdqn-eval source=outputs/guided_1agv/<run> policy=snn
+    sdqn-eval source=outputs/guided_1agv/<run> policy=ann env.num_agvs=4 source_checkpoint=last
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from omegaconf import DictConfig
 
 from sdqn_torchrl._io import atomic_write_text
 from sdqn_torchrl.apps._hydra import CONFIG_PATH, output_dir, user_errors
+from sdqn_torchrl.config import compose_run_config
 
 
 def _threads(cfg: DictConfig) -> None:
@@ -45,6 +51,8 @@ def _source(cfg: DictConfig) -> Path:
     path = Path(cfg.source).resolve()
     if not path.is_dir():
         raise ValueError(f"source={cfg.source!r} is not a directory")
+    # before anything is loaded: the network's planes and actions are the run's
+    compose_run_config(cfg, path)
     return path
 
 
@@ -175,8 +183,8 @@ def headline(cfg: DictConfig, run_dir: Path, seconds: float | None = None) -> st
         f"Artefacts: {run_dir} (policy.pt, student.pt, snn.json, evaluation.json, export/, "
         "pipeline_summary.md)",
         f"Figures: {', '.join(figures) if figures else '-'}",
-        f"Watch the SNN drive: sdqn-rollout experiment={cfg.experiment} source={run_dir} "
-        "policy=snn",
+        # the run directory's config.json supplies the env and the planes
+        f"Watch the SNN drive: sdqn-rollout source={run_dir} policy=snn",
     ]
     if seconds is not None:
         lines.append(f"Total time: {_minutes(seconds)}")
@@ -229,6 +237,10 @@ def run_pipeline(cfg: DictConfig, run_dir: Path, log=_print_now) -> str:
 def pipeline_main(cfg: DictConfig) -> None:
     _threads(cfg)
     run_dir = Path(cfg.source).resolve() if cfg.source else output_dir()
+    if cfg.source and (run_dir / "policy.pt").exists():
+        # a trained run continues with its own config; without policy.pt the train stage runs
+        # and the command line is the config it records
+        compose_run_config(cfg, run_dir)
     summary = run_pipeline(cfg, run_dir)
     print(f"\nrun directory: {run_dir} (every stage's numbers: pipeline_summary.md)\n")
     print(summary)
