@@ -152,11 +152,20 @@ CASES = [
         r"source_checkpoint=best reads .*policy_best\.pt', which does not exist",
     ),
     (
-        "policy_other_architecture",
+        "override_conflicts_with_the_run",
         "convert",
         [*STAGE, "encoder.pod_map=true", "source={run}"],
         2,
-        r"policy_best.pt. holds a different network: in_channels: file 5 vs network 6",
+        r"encoder.pod_map=true conflicts with the run in .*trained with encoder.pod_map=false "
+        r"\(config.json\).*Drop the override \(encoder.pod_map\)",
+    ),
+    (
+        # a directory without config.json: the weights' own architecture check
+        "policy_other_architecture",
+        "convert",
+        [*STAGE, "encoder.pod_map=true", "source={tmp}/unfinished_dataset_run"],
+        2,
+        r"policy.pt. holds a different network: in_channels: file 5 vs network 6",
     ),
     (
         "dataset_other_settings",

@@ -12,6 +12,7 @@ from sdqn_torchrl import pipeline
 from sdqn_torchrl._io import file_sha256
 from sdqn_torchrl.apps._hydra import CONFIG_PATH
 from sdqn_torchrl.apps.stages import run_pipeline
+from sdqn_torchrl.config import compose_run_config
 from sdqn_torchrl.modules.low_precision import bf16_conv_supported
 from sdqn_torchrl.training import stages
 from sdqn_torchrl.training.distill import holdout_split
@@ -62,6 +63,7 @@ def pipeline_run(tmp_path_factory):
 def test_every_stage_writes_its_artefacts(pipeline_run):
     _, run_dir, table, _, _ = pipeline_run
     for name in (
+        "config.json",
         "policy.pt",
         "trajectories/dataset.json",
         "student.pt",
@@ -79,6 +81,18 @@ def test_every_stage_writes_its_artefacts(pipeline_run):
         assert (run_dir / name).exists(), name
     assert "Speck verdict" in table and "CR (T=4, k=7, multi)" in table
     assert "ESTIMATED uJ / decision" in table
+
+
+def test_a_stage_on_the_run_needs_none_of_its_overrides(pipeline_run):
+    _, run_dir, *_ = pipeline_run
+    given = ["progress=false", "eval.output_suffix=_composed"]  # no experiment=, no TINY
+    cfg = _cfg(given)
+    changed = compose_run_config(cfg, run_dir, overrides=given)
+    # the quickstart's planes, actions and bias-free teacher, TINY's test jobs
+    assert cfg.encoder.pod_map and cfg.env.num_actions == 4 and not cfg.model.bias
+    assert changed["eval.test_jobs"] == 2 and cfg.eval.output_suffix == "_composed"
+    result = pipeline.stage_evaluate(cfg, run_dir, which=("snn",))
+    assert result["snn"]["jobs"] == 2 and (run_dir / "evaluation_composed.json").exists()
 
 
 def test_progress_line_per_stage_and_a_headline_for_the_newcomer(pipeline_run):
