@@ -2,12 +2,15 @@
 
 The same function evaluates the shortest-path planner, a trained ANN policy and its spiking
 conversion: it only needs a TorchRL env whose root keys are the RMFS job keys and a policy module.
+Next to the paper's metrics it reports the lifelong-MAPF ones (legs finished per step, pods per
+hour, the planner's time per step and per agent, misses of a planning-time budget).
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import time
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -18,9 +21,15 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from sdqn_torchrl._phases import PHASE_IDLE
 
-__all__ = ["JobMetrics", "evaluate_policy", "intra_op_threads"]
+__all__ = ["SECONDS_PER_STEP", "JobMetrics", "evaluate_policy", "intra_op_threads"]
 
-_MIX = 0x9E3779B97F4A7C15 - (1 << 64)  # 64-bit golden-ratio multiplier, as a signed int64
+# splitmix64's finaliser multipliers, as signed int64
+_MIX1 = 0xBF58476D1CE4E5B9 - (1 << 64)
+_MIX2 = 0x94D049BB133111EB - (1 << 64)
+#: steps between two checks whether every job has ended (each check reads a device flag)
+_CHECK_EVERY = 8
+#: default seconds of one env step for pods per hour (the League of Robot Runners' step)
+SECONDS_PER_STEP = 1.0
 
 
 @dataclass
@@ -50,6 +59,21 @@ class JobMetrics:
             quantity ``max_agent_actions`` caps (the paper's unfinished 8-AGV run stops at about
             18,000 of them).
         capped: the job was stopped by ``max_agent_actions`` before it finished.
+        legs_per_step: ``legs_completed`` per step of the job's clock (``steps`` plus
+            ``wait_steps``): the lifelong-MAPF throughput (tasks finished per timestep).
+        pods_per_hour: pods returned per hour of the job's clock at ``seconds_per_step``.
+        budget_misses: planner calls over ``max_planner_ms`` while the job ran (0 without a
+            budget).
+        wait_steps: steps every AGV of the job waited for late plans (see ``max_planner_ms``
+            of :func:`evaluate_policy`); they count in the clock of the two rates above, not in
+            ``steps``, ``makespan`` or ``action_length``.
+        seconds_per_step: the wall-clock length of one env step the rates assume.
+        planner_ms_per_step: mean milliseconds of one policy call (all jobs of the batch in one
+            call; the first call, which may compile or allocate, excluded). A shield runs inside
+            ``env.step`` and is not included. Wall clock: differs between runs.
+        planner_ms_per_agent: ``planner_ms_per_step`` per planned agent (jobs x AGVs).
+        planner_first_call_ms: the first policy call (the planner's preprocessing).
+        max_planner_ms: the planning-time budget of the run, or ``None``.
     """
 
     completion_degree: list[float]
@@ -64,9 +88,23 @@ class JobMetrics:
     moves: list[float] = field(default_factory=list)
     agent_actions: list[int] = field(default_factory=list)
     capped: list[bool] = field(default_factory=list)
+    legs_per_step: list[float] = field(default_factory=list)
+    pods_per_hour: list[float] = field(default_factory=list)
+    budget_misses: list[int] = field(default_factory=list)
+    wait_steps: list[int] = field(default_factory=list)
+    seconds_per_step: float = SECONDS_PER_STEP
+    planner_ms_per_step: float = math.nan
+    planner_ms_per_agent: float = math.nan
+    planner_first_call_ms: float = math.nan
+    max_planner_ms: float | None = None
 
     def summary(self) -> dict[str, float]:
-        """Means over jobs; action length, makespan and moves over finished jobs (nan if none)."""
+        """Means over jobs; action length, makespan and moves over finished jobs (nan if none).
+
+        Every entry is a function of the jobs and the policy (the same seed gives the same
+        summary), except the budget's ``budget_misses`` and ``wait_steps`` and, through them,
+        the two rates; these appear only when a budget was set. Timings: :meth:`timing`.
+        """
 
         def finished_mean(values: list[float]) -> float:
             done = [v for v, f in zip(values, self.finished) if f]
@@ -86,21 +124,62 @@ class JobMetrics:
             "legs_completed": sum(self.legs_completed) / n if self.legs_completed else math.nan,
             "agent_actions": sum(self.agent_actions) / n if self.agent_actions else math.nan,
             "capped_fraction": sum(self.capped) / n if self.capped else math.nan,
+            "legs_per_step": sum(self.legs_per_step) / n if self.legs_per_step else math.nan,
+            "pods_per_hour": sum(self.pods_per_hour) / n if self.pods_per_hour else math.nan,
+        } | (
+            {
+                "budget_misses": sum(self.budget_misses) / n,
+                "wait_steps": sum(self.wait_steps) / n,
+            }
+            if self.max_planner_ms is not None and self.budget_misses
+            else {}
+        )
+
+    def timing(self) -> dict[str, float]:
+        """The planner's wall-clock times (milliseconds; they differ between runs)."""
+        return {
+            "planner_ms_per_step": self.planner_ms_per_step,
+            "planner_ms_per_agent": self.planner_ms_per_agent,
+            "planner_first_call_ms": self.planner_first_call_ms,
         }
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
+def _shift_right(x: torch.Tensor, bits: int) -> torch.Tensor:
+    """Logical right shift of int64 ``x`` (torch's ``>>`` is arithmetic: mask the sign fill)."""
+    return (x >> bits) & ((1 << (64 - bits)) - 1)
+
+
+def _mix(x: torch.Tensor) -> torch.Tensor:
+    """splitmix64's finaliser: a bijection of int64 whose outputs look independent."""
+    x = (x ^ _shift_right(x, 30)) * _MIX1
+    x = (x ^ _shift_right(x, 27)) * _MIX2
+    return x ^ _shift_right(x, 31)
+
+
 def _state_hash(td: TensorDictBase, width: int, cells: int) -> torch.Tensor:
-    """An int64 fingerprint ``[N]`` of (position, last position) of every agent."""
+    """An int64 fingerprint ``[*B]`` of (position, last position) of every agent.
+
+    Each (agent, state) pair is mixed on its own and the mixed values are summed (wrapping),
+    so the fingerprint costs a few element-wise ops over all agents at once: equal states give
+    equal fingerprints, different ones collide with probability about ``2**-64``.
+    """
     pos = td.get(("agents", "position"))
     last = td.get(("agents", "last_position"))
     code = (pos[..., 0] * width + pos[..., 1]) * cells + last[..., 0] * width + last[..., 1]
-    h = torch.zeros(code.shape[:-1], dtype=torch.int64, device=code.device)
-    for a in range(code.shape[-1]):  # over agents of the fingerprint, not of the env step
-        h = (h ^ code[..., a]) * _MIX
-    return h
+    agents = code.shape[-1]
+    agent = torch.arange(agents, dtype=torch.int64, device=code.device)
+    return _mix(code.long() * agents + agent).sum(-1)
+
+
+def _synchronize(device: torch.device) -> None:
+    """Wait for ``device``'s queued kernels (a time budget needs the policy's real time)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    elif device.type == "mps":
+        torch.mps.synchronize()
 
 
 def _has_stateful_shield(env: EnvBase) -> bool:
@@ -148,6 +227,8 @@ def evaluate_policy(
     progress: bool = False,
     max_agent_actions: int | None = None,
     threads: int | None = None,
+    seconds_per_step: float = SECONDS_PER_STEP,
+    max_planner_ms: float | None = None,
 ) -> JobMetrics:
     """Run ``policy`` on one fresh job per environment of ``env`` until every job ends.
 
@@ -164,6 +245,23 @@ def evaluate_policy(
     summed over the AGVs that have a task (the running ``action_length``). A job is stopped
     after the first step at which that sum reaches ``max_agent_actions`` (it may pass it by
     fewer than ``A`` actions: all AGVs act in one step).
+
+    **Lifelong metrics.** Legs (tasks: pick up, deliver, return) finished per step and pods
+    returned per hour at ``seconds_per_step``, per job; the policy's milliseconds per call and
+    per planned agent. With ``max_planner_ms``, a call over the budget is a *miss* and follows
+    the League of Robot Runners' rule that a late step makes every robot wait: a plan that takes
+    ``t`` ms is ready after ``ceil(t / max_planner_ms)`` budgets, so every AGV of every running
+    job waits ``ceil(t / max_planner_ms) - 1`` steps before it executes. A step in which every
+    AGV waits changes no cell, load or task, so the waits are not simulated: they are added to
+    the job's clock (``wait_steps``), which the two rates divide by, while ``steps``,
+    ``makespan`` and ``action_length`` stay the simulated ones (and the trajectory stays a
+    function of the seed). The first call is the planner's preprocessing (compilation, tables),
+    which the competition budgets separately: it is reported, neither timed per step nor
+    counted against the budget.
+
+    Bookkeeping runs on tensors on the env's device: every metric is accumulated there and read
+    back once, after the loop; whether all jobs have ended is checked every few steps (the
+    extra steps of the batch after the last job's end count for no job).
 
     Args:
         env: an :class:`~sdqn_torchrl.envs.RMFSEnv`, possibly inside a ``TransformedEnv``.
@@ -184,6 +282,11 @@ def evaluate_policy(
             thread is about as fast as two on an idle machine, and two collapse when another
             process keeps a core busy (each small kernel waits for its descheduled OpenMP
             worker), so the training configs pass ``eval.threads`` (default 1).
+        seconds_per_step: wall-clock seconds of one env step for ``pods_per_hour`` (default
+            :data:`SECONDS_PER_STEP`, 1 s: the competition's step, one cell move per AGV).
+        max_planner_ms: planning-time budget per step in milliseconds, or ``None`` (no budget).
+            On an accelerator the device is synchronised after each policy call, so that the
+            budget sees the policy's real time (without a budget the timing is the host's).
 
     Returns:
         :class:`JobMetrics`.
@@ -196,6 +299,8 @@ def evaluate_policy(
         >>> metrics = evaluate_policy(env, ShortestPathPolicy(env.layout))
         >>> metrics.summary()["completion_degree"]
         1.0
+        >>> metrics.summary()["legs_per_step"] > 0
+        True
     """
     base = env.base_env if hasattr(env, "base_env") else env
     layout = base.layout
@@ -209,6 +314,13 @@ def evaluate_policy(
             f"max_agent_actions must be a positive number of agent actions or None (no cap), "
             f"got {max_agent_actions}"
         )
+    if max_planner_ms is not None and not max_planner_ms > 0:
+        raise ValueError(
+            f"max_planner_ms must be a positive budget in milliseconds or None, got "
+            f"{max_planner_ms}"
+        )
+    if not seconds_per_step > 0:
+        raise ValueError(f"seconds_per_step must be positive, got {seconds_per_step}")
     window = 5 * cells + 1  # one AGV has at most 5 * cells (position, last position) states
     detect_cycles = detect_cycles and not _has_stateful_shield(env)
 
@@ -222,22 +334,25 @@ def evaluate_policy(
         dev = td.device if td.device is not None else torch.device("cpu")
         flat = lambda t: t.reshape(n, -1)  # noqa: E731
 
+        agents = td.get(("agents", "position")).shape[-2]
+
         active = torch.ones(n, dtype=torch.bool, device=dev)
         finished = torch.zeros(n, dtype=torch.bool, device=dev)
         stuck = torch.zeros(n, dtype=torch.bool, device=dev)
-        action_length = torch.zeros(n, dtype=torch.int64, device=dev)
-        makespan = torch.zeros(n, dtype=torch.int64, device=dev)
-        collisions = torch.zeros(n, dtype=torch.int64, device=dev)
-        overrides = torch.zeros(n, dtype=torch.int64, device=dev)
-        steps = torch.zeros(n, dtype=torch.int64, device=dev)
-        legs = torch.zeros(n, dtype=torch.int64, device=dev)
-        moves = torch.zeros(n, dtype=torch.int64, device=dev)
         capped = torch.zeros(n, dtype=torch.bool, device=dev)
+        # per job: legs, collisions, busy-agent actions, moves, steps (one add per step)
+        counts = torch.zeros(n, 5, dtype=torch.int64, device=dev)
+        one = torch.ones(n, 1, dtype=torch.int64, device=dev)
+        overrides = torch.zeros(n, dtype=torch.int64, device=dev)
         since_goal = torch.zeros(n, dtype=torch.int64, device=dev)
+        misses = torch.zeros(n, dtype=torch.int64, device=dev)
+        wait_steps = torch.zeros(n, dtype=torch.int64, device=dev)
         returned = flat(td.get("pods_returned"))[:, 0].clone()
         history = torch.full((n, window), -1, dtype=torch.int64, device=dev)
         hist_len = torch.zeros(n, dtype=torch.int64, device=dev)
+        slots = torch.arange(window, device=dev)
         has_overrides = "safety_overrides" in td.keys()
+        policy_seconds, first_call_seconds, calls = 0.0, math.nan, 0
 
         iterator = range(max_steps)
         if progress:
@@ -245,21 +360,34 @@ def evaluate_policy(
 
             iterator = tqdm(iterator, desc="evaluate", leave=False)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            for _ in iterator:
+            for step in iterator:
                 busy = flat(td.get(("agents", "phase"))) != PHASE_IDLE  # [n, A]
                 before = td.get(("agents", "position"))
+                tic = time.perf_counter()
                 td = policy(td)
+                if max_planner_ms is not None:
+                    _synchronize(dev)
+                seconds = time.perf_counter() - tic
+                if calls:
+                    policy_seconds += seconds
+                    if max_planner_ms is not None and 1e3 * seconds > max_planner_ms:
+                        waits = math.ceil(1e3 * seconds / max_planner_ms) - 1
+                        misses += active
+                        wait_steps += active * waits
+                else:
+                    first_call_seconds = seconds
+                calls += 1
                 td = env.step(td)
                 nxt = td.get("next")
                 goals = flat(nxt.get(("agents", "goal_reached")))
                 goal = goals.any(-1)
-                legs += torch.where(active, goals.sum(-1), 0)
-                coll = flat(nxt.get(("agents", "collision"))).sum(-1)
-                collisions += torch.where(active, coll, 0)
-                action_length += torch.where(active, busy.sum(-1), 0)
-                moved = (nxt.get(("agents", "position")) != before).any(-1)
-                moves += torch.where(active, flat(moved).sum(-1), 0)
-                steps += active.long()
+                moved = flat((nxt.get(("agents", "position")) != before).any(-1))
+                per_agent = torch.stack(
+                    [goals, flat(nxt.get(("agents", "collision"))), busy, moved], 1
+                )
+                counts += torch.where(
+                    active.unsqueeze(-1), torch.cat([per_agent.sum(-1), one], -1), 0
+                )
                 if has_overrides:
                     overrides = torch.where(
                         active, flat(nxt.get("safety_overrides"))[:, 0], overrides
@@ -267,46 +395,57 @@ def evaluate_policy(
                 returned = torch.where(active, flat(nxt.get("pods_returned"))[:, 0], returned)
                 just_finished = active & (returned >= num_pods)
                 finished |= just_finished
-                makespan = torch.where(just_finished, steps, makespan)
                 ended = flat(nxt.get("done")).any(-1) & active
                 since_goal = torch.where(goal, 0, since_goal + 1)
                 # within-leg cycle detection on the post-step state
                 if detect_cycles:
-                    h = _state_hash(nxt, width, cells)
+                    h = _state_hash(nxt, width, cells).reshape(n)
                     hist_len = torch.where(goal, 0, hist_len)
-                    seen = (
-                        (history == h.unsqueeze(-1))
-                        & (torch.arange(window, device=dev) < hist_len.unsqueeze(-1))
-                    ).any(-1)
+                    seen = ((history == h.unsqueeze(-1)) & (slots < hist_len.unsqueeze(-1))).any(-1)
                     slot = (hist_len % window).unsqueeze(-1)
                     history.scatter_(1, slot, h.unsqueeze(-1))
                     hist_len = hist_len + 1
-                    repeat = seen & active & ~goal
+                    stop = seen & ~goal
                 else:
-                    repeat = torch.zeros_like(active)
-                newly_stuck = active & ~just_finished & (repeat | (since_goal >= stall_steps))
+                    stop = torch.zeros_like(active)
+                stop |= since_goal >= stall_steps
+                newly_stuck = active & ~just_finished & stop
                 stuck |= newly_stuck
                 if max_agent_actions is not None:
-                    capped |= active & ~just_finished & (action_length >= max_agent_actions)
+                    capped |= active & ~just_finished & (counts[:, 2] >= max_agent_actions)
                 active = active & ~just_finished & ~ended & ~newly_stuck & ~capped
-                if not bool(active.any()):
+                if (step + 1) % _CHECK_EVERY == 0 and not bool(active.any()):
                     break
                 td = step_mdp(td, exclude_action=True)
 
-        nan = float("nan")
+        # a job stops counting when it finishes, so its steps are its makespan
+        legs, collisions, action_length, moves, steps = counts.unbind(-1)
+        clock = (steps + wait_steps).double()
+        nan = torch.tensor(math.nan, dtype=torch.float64, device=dev)
+        busy_calls = max(calls - 1, 1)
+        planner_ms = 1e3 * (policy_seconds / busy_calls if calls > 1 else first_call_seconds)
         return JobMetrics(
             completion_degree=(returned.float() / num_pods).tolist(),
             finished=finished.tolist(),
-            action_length=[
-                float(a) if f else nan for a, f in zip(action_length.tolist(), finished)
-            ],
-            makespan=[float(m) if f else nan for m, f in zip(makespan.tolist(), finished)],
+            action_length=torch.where(finished, action_length.double(), nan).tolist(),
+            makespan=torch.where(finished, steps.double(), nan).tolist(),
             collisions=collisions.tolist(),
             safety_overrides=overrides.tolist(),
             stuck=stuck.tolist(),
             steps=steps.tolist(),
             legs_completed=legs.tolist(),
-            moves=[float(m) if f else nan for m, f in zip(moves.tolist(), finished)],
+            moves=torch.where(finished, moves.double(), nan).tolist(),
             agent_actions=action_length.tolist(),
             capped=capped.tolist(),
+            legs_per_step=torch.where(clock > 0, legs / clock, nan).tolist(),
+            pods_per_hour=torch.where(
+                clock > 0, returned.double() * 3600.0 / (clock * seconds_per_step), nan
+            ).tolist(),
+            budget_misses=misses.tolist(),
+            wait_steps=wait_steps.tolist(),
+            seconds_per_step=float(seconds_per_step),
+            planner_ms_per_step=planner_ms,
+            planner_ms_per_agent=planner_ms / (n * agents),
+            planner_first_call_ms=1e3 * first_call_seconds,
+            max_planner_ms=None if max_planner_ms is None else float(max_planner_ms),
         )

@@ -330,17 +330,26 @@ class SafetyFilter(Transform):
         )
         # an override is a changed next cell: the executed one is neither the cell the proposal
         # (each agent's first legal action by the preference) asks for, nor the cell the env
-        # would give it if the joint proposal were executed (a blocked move stays put)
+        # would give it if the joint proposal were executed (a blocked move stays put). An env
+        # that executes its proposal unchanged has none, so only the other envs are resolved.
+        agents = action.shape[-1]
         proposal = torch.from_numpy(self._planner.last_proposal).to(position.device)
-        proposal = proposal.reshape(action.shape)
-        deltas = self._pibt_deltas.to(position.device)
-        desired = position + deltas.index_select(0, proposal.flatten()).view_as(position)
-        moves = resolve_conflicts(position, desired, proposal != STAY)
-        env_next = torch.where(moves.unsqueeze(-1), desired, position)
-        executed_next = position + deltas.index_select(0, executed.flatten()).view_as(position)
-        busy = tensordict.get(keys["phase"]).reshape(action.shape) != PHASE_IDLE
-        changed = (executed_next != desired).any(-1) & (executed_next != env_next).any(-1)
-        tensordict.set(self.override_key, (changed & busy).unsqueeze(-1))
+        proposal = proposal.reshape(-1, agents)
+        executed_flat = executed.reshape(-1, agents)
+        busy = tensordict.get(keys["phase"]).reshape(-1, agents) != PHASE_IDLE
+        changed = torch.zeros_like(busy)
+        rows = (executed_flat != proposal).any(-1).nonzero().squeeze(-1)
+        if rows.numel():
+            deltas = self._pibt_deltas.to(position.device)
+            here = position.reshape(-1, agents, 2).index_select(0, rows)
+            asked = proposal.index_select(0, rows)
+            desired = here + deltas.index_select(0, asked.flatten()).view_as(here)
+            moves = resolve_conflicts(here, desired, asked != STAY)
+            env_next = torch.where(moves.unsqueeze(-1), desired, here)
+            done = executed_flat.index_select(0, rows)
+            executed_next = here + deltas.index_select(0, done.flatten()).view_as(here)
+            changed[rows] = (executed_next != desired).any(-1) & (executed_next != env_next).any(-1)
+        tensordict.set(self.override_key, (changed & busy).reshape(action.shape).unsqueeze(-1))
         return executed
 
     def safe_action(self, action: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
