@@ -116,7 +116,7 @@ def overhead_row(layout: WarehouseLayout, agvs: int, shield: str, args) -> dict:
         "bare_ms": bare,
         "eval_ms": evaluate,
         "ratio": evaluate / bare,
-        "legs_per_step": metrics.summary()["legs_per_step"],
+        "legs_per_step": metrics.summary().get("legs_per_step", float("nan")),
         "load": load_average(),
     }
 

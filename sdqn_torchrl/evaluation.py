@@ -159,19 +159,23 @@ def _mix(x: torch.Tensor) -> torch.Tensor:
     return x ^ _shift_right(x, 31)
 
 
-def _state_hash(td: TensorDictBase, width: int, cells: int) -> torch.Tensor:
-    """An int64 fingerprint ``[*B]`` of (position, last position) of every agent.
+def _state_hash(td: TensorDictBase, width: int, cells: int, leg: torch.Tensor) -> torch.Tensor:
+    """An int64 fingerprint ``[N]`` of (position, last position) of every agent, and ``leg``.
 
     Each (agent, state) pair is mixed on its own and the mixed values are summed (wrapping),
     so the fingerprint costs a few element-wise ops over all agents at once: equal states give
-    equal fingerprints, different ones collide with probability about ``2**-64``.
+    equal fingerprints, different ones collide with probability about ``2**-64``. ``leg``
+    (int64 ``[N]``, the number of goal events so far) enters as one more term, so states of
+    earlier legs never match the current leg's.
     """
     pos = td.get(("agents", "position"))
     last = td.get(("agents", "last_position"))
     code = (pos[..., 0] * width + pos[..., 1]) * cells + last[..., 0] * width + last[..., 1]
+    code = code.reshape(leg.shape[0], -1).long()
     agents = code.shape[-1]
     agent = torch.arange(agents, dtype=torch.int64, device=code.device)
-    return _mix(code.long() * agents + agent).sum(-1)
+    # agent terms mix non-negative keys, the leg term negative ones: no input is shared
+    return _mix(code * agents + agent).sum(-1) + _mix(-1 - leg)
 
 
 def _synchronize(device: torch.device) -> None:
@@ -350,7 +354,7 @@ def evaluate_policy(
         returned = flat(td.get("pods_returned"))[:, 0].clone()
         history = torch.full((n, window), -1, dtype=torch.int64, device=dev)
         hist_len = torch.zeros(n, dtype=torch.int64, device=dev)
-        slots = torch.arange(window, device=dev)
+        leg = torch.zeros(n, dtype=torch.int64, device=dev)
         has_overrides = "safety_overrides" in td.keys()
         policy_seconds, first_call_seconds, calls = 0.0, math.nan, 0
 
@@ -399,9 +403,11 @@ def evaluate_policy(
                 since_goal = torch.where(goal, 0, since_goal + 1)
                 # within-leg cycle detection on the post-step state
                 if detect_cycles:
-                    h = _state_hash(nxt, width, cells).reshape(n)
+                    # the leg enters the fingerprint: earlier legs' entries never match
+                    leg += goal
+                    h = _state_hash(nxt, width, cells, leg)
                     hist_len = torch.where(goal, 0, hist_len)
-                    seen = ((history == h.unsqueeze(-1)) & (slots < hist_len.unsqueeze(-1))).any(-1)
+                    seen = (history == h.unsqueeze(-1)).any(-1)
                     slot = (hist_len % window).unsqueeze(-1)
                     history.scatter_(1, slot, h.unsqueeze(-1))
                     hist_len = hist_len + 1

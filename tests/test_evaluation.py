@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from sdqn_torchrl.envs import PHASE_IDLE, RMFSEnv, WarehouseLayout
 from sdqn_torchrl.evaluation import evaluate_policy
@@ -94,3 +97,68 @@ def test_eval_config_defaults_to_the_papers_cap():
     from sdqn_torchrl.config import EvalConfig
 
     assert EvalConfig().max_agent_actions == 18_000
+
+
+class _Slow(TensorDictModuleBase):
+    """A planner that takes at least ``seconds`` per call (a budget miss on every call)."""
+
+    def __init__(self, policy: TensorDictModuleBase, seconds: float) -> None:
+        super().__init__()
+        self.policy, self.seconds = policy, seconds
+        self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        time.sleep(self.seconds)
+        return self.policy(tensordict)
+
+
+def test_lifelong_rates_follow_legs_pods_and_the_stated_step_length():
+    env = RMFSEnv("paper", num_agvs=2, batch_size=[2], seed=0)
+    m = evaluate_policy(env, ShortestPathPolicy(env.layout), seed=0, max_steps=120)
+    slow = evaluate_policy(
+        env, ShortestPathPolicy(env.layout), seed=0, max_steps=120, seconds_per_step=2.0
+    )
+    for j in range(2):
+        assert m.legs_per_step[j] == m.legs_completed[j] / m.steps[j]
+        pods = m.completion_degree[j] * env.layout.num_pods
+        assert m.pods_per_hour[j] == pytest.approx(pods * 3600 / m.steps[j])
+        assert slow.pods_per_hour[j] == pytest.approx(m.pods_per_hour[j] / 2)
+    assert m.budget_misses == [0, 0] and m.wait_steps == [0, 0] and m.seconds_per_step == 1.0
+    summary = m.summary()
+    assert summary["legs_per_step"] == sum(m.legs_per_step) / 2
+    assert "budget_misses" not in summary  # no budget: the summary is a function of the jobs
+    timing = m.timing()
+    assert timing["planner_ms_per_step"] > 0
+    assert timing["planner_ms_per_agent"] == pytest.approx(timing["planner_ms_per_step"] / 4)
+
+
+def test_late_plans_make_every_agv_wait_without_changing_the_trajectory():
+    env = RMFSEnv("paper", num_agvs=2, batch_size=[2], seed=0)
+    kwargs = {"seed": 0, "max_steps": 20, "detect_cycles": False}
+    m = evaluate_policy(env, ShortestPathPolicy(env.layout), **kwargs)
+    late = evaluate_policy(
+        env, _Slow(ShortestPathPolicy(env.layout), 0.0035), max_planner_ms=1.0, **kwargs
+    )
+    for key in ("steps", "legs_completed", "agent_actions", "collisions", "completion_degree"):
+        assert getattr(late, key) == getattr(m, key), key
+    # every call but the first (preprocessing) is late, by at least three budgets
+    assert late.budget_misses == [19, 19]
+    assert all(w >= 3 * 19 for w in late.wait_steps)
+    for j in range(2):
+        clock = late.steps[j] + late.wait_steps[j]
+        assert late.legs_per_step[j] == late.legs_completed[j] / clock
+    summary = late.summary()
+    assert summary["budget_misses"] == 19 and late.max_planner_ms == 1.0
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"max_planner_ms": 0}, "max_planner_ms must be a positive"),
+        ({"seconds_per_step": 0.0}, "seconds_per_step must be positive"),
+    ],
+)
+def test_bad_budget_or_step_length_is_a_clear_error(kwargs, match):
+    env = RMFSEnv("paper", num_agvs=1, seed=0)
+    with pytest.raises(ValueError, match=match):
+        evaluate_policy(env, ShortestPathPolicy(env.layout), **kwargs)
