@@ -16,8 +16,9 @@ per batched step over the repeats and the ratio evaluate / bare.
 
 **Planner scaling.** PIBT and token passing alone on one generated map with room for the largest
 fleet (``--scale-layout``, default ``grid128``: 127x127, 7,056 pods, 512 start cells), fleets
-of ``--scale-agvs``: milliseconds of one batched planner call (the first call excluded) and per
-planned agent, and the per-agent cost relative to the smallest fleet.
+of ``--scale-agvs``: milliseconds of one batched planner call and per planned agent over
+``--scale-steps`` steps after ``--scale-warmup`` untimed ones (the fleet has left the start
+rows and queues at the stations), and the per-agent cost relative to the smallest fleet.
 
 Timings are wall clock on a machine that may be shared: the load average is printed next to
 them; compare within a run.
@@ -116,16 +117,32 @@ def overhead_row(layout: WarehouseLayout, agvs: int, shield: str, args) -> dict:
         "bare_ms": bare,
         "eval_ms": evaluate,
         "ratio": evaluate / bare,
-        "legs_per_step": metrics.summary().get("legs_per_step", float("nan")),
+        "legs_per_step": metrics.summary()["legs_per_step"],
         "load": load_average(),
     }
 
 
 def scale_row(layout: WarehouseLayout, planner: str, agvs: int, args) -> dict:
     env = RMFSEnv(layout, num_agvs=agvs, batch_size=[args.scale_jobs], seed=0, max_steps=10**6)
-    policy = Timed(make_planner(planner, layout))
-    seconds = bare_loop(env, policy, args.scale_steps, args.job_seed)
-    planner_ms = 1e3 * policy.seconds / max(policy.calls - 1, 1)
+    planner_module = make_planner(planner, layout)
+    policy = Timed(planner_module)
+    stats = getattr(planner_module, "stats", None)  # token passing: searches, -, failed ones
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        env.set_seed(args.job_seed)
+        td = env.reset()
+        # untimed: the first steps, where every AGV drives out of the start rows at once
+        for _ in range(args.scale_warmup):
+            td = step_mdp(env.step(policy(td)), exclude_action=True)
+        policy.calls, policy.seconds = max(policy.calls, 1), 0.0
+        before = stats.copy() if stats is not None else None
+        start = time.perf_counter()
+        for _ in range(args.scale_steps):
+            td = step_mdp(env.step(policy(td)), exclude_action=True)
+        seconds = time.perf_counter() - start
+    planner_ms = 1e3 * policy.seconds / args.scale_steps
+    searches, failed = (
+        (int(stats[0] - before[0]), int(stats[2] - before[2])) if stats is not None else (0, 0)
+    )
     return {
         "planner": planner,
         "layout": layout.name,
@@ -134,8 +151,10 @@ def scale_row(layout: WarehouseLayout, planner: str, agvs: int, args) -> dict:
         "steps": args.scale_steps,
         "planner_ms": planner_ms,
         "per_agent_us": 1e3 * planner_ms / (agvs * args.scale_jobs),
-        "step_ms": 1e3 * (seconds - policy.seconds - policy.first_call) / args.scale_steps,
+        "step_ms": 1e3 * (seconds - policy.seconds) / args.scale_steps,
         "first_call_s": policy.first_call,
+        "searches": searches,
+        "failed_searches": failed,
         "load": load_average(),
     }
 
@@ -152,7 +171,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scale-agvs", nargs="*", type=int, default=[64, 128, 256, 512])
     parser.add_argument("--scale-planners", nargs="+", default=["pibt", "token_passing"])
     parser.add_argument("--scale-jobs", type=int, default=2)
-    parser.add_argument("--scale-steps", type=int, default=150)
+    parser.add_argument("--scale-warmup", type=int, default=150, help="untimed steps first")
+    parser.add_argument("--scale-steps", type=int, default=100)
     parser.add_argument("--out", default=None, help="markdown file to write (default: print)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -214,22 +234,30 @@ def main(argv: list[str] | None = None) -> None:
             "## Planner cost per step and per agent",
             "",
             f"Each planner alone on `{args.scale_layout}`, {args.scale_jobs} jobs per batch, "
-            f"{args.scale_steps} steps from the start of the jobs (job seed {args.job_seed}). "
-            "Planner ms = one batched call, first call excluded; per agent = planner ms / "
+            f"{args.scale_steps} steps timed after {args.scale_warmup} untimed ones (job seed "
+            f"{args.job_seed}). Planner ms = one batched call; per agent = planner ms / "
             "(jobs x AGVs); relative = per-agent cost / its value at the smallest fleet; env "
-            "ms = the env step and `step_mdp` of the same loop.",
+            "ms = the env step and `step_mdp` of the same loop; searches = token passing's "
+            "space-time searches per agent and step, failed = the share that found no plan "
+            "(the AGV holds its cell and searches again the next step).",
             "",
             "| planner | AGVs | planner ms/step | us per agent | relative | env ms/step | "
-            "load (1, 5, 15 min) |",
-            "|---|---|---|---|---|---|---|",
+            "searches per agent-step | failed | load (1, 5, 15 min) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         base = {}
         for r in scaling:
             ref = base.setdefault(r["planner"], r["per_agent_us"])
+            decisions = r["agvs"] * r["jobs"] * r["steps"]
+            searched = (
+                f"{r['searches'] / decisions:.3f} | {r['failed_searches'] / r['searches']:.0%}"
+                if r["searches"]
+                else "- | -"
+            )
             lines.append(
                 f"| {r['planner']} | {r['agvs']} | {r['planner_ms']:.2f} "
                 f"| {r['per_agent_us']:.2f} | {r['per_agent_us'] / ref:.2f}x "
-                f"| {r['step_ms']:.2f} | {r['load']} |"
+                f"| {r['step_ms']:.2f} | {searched} | {r['load']} |"
             )
     text = "\n".join(lines) + "\n"
     if args.out:

@@ -87,6 +87,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--paper-max-steps", type=int, default=18_000)
     parser.add_argument("--large-max-steps", type=int, default=5_000)
     parser.add_argument("--stall-steps", type=int, default=1_500)
+    parser.add_argument(
+        "--seconds-per-step", type=float, default=1.0, help="step length for pods per hour"
+    )
     parser.add_argument("--out", default="results/planner_job.md")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -118,6 +121,7 @@ def main(argv: list[str] | None = None) -> None:
                 stall_steps=args.stall_steps,
                 seed=args.job_seed,
                 max_agent_actions=args.max_agent_actions if paper_like else None,
+                seconds_per_step=args.seconds_per_step,
             )
             total = time.perf_counter() - start
             s = m.summary()
@@ -137,7 +141,10 @@ def main(argv: list[str] | None = None) -> None:
                 "collisions": sum(m.collisions),
                 "capped": sum(m.capped),
                 "stuck": sum(m.stuck),
+                "legs_per_step": s["legs_per_step"],
+                "pods_per_hour": s["pods_per_hour"],
                 "planner_ms_per_step": planner_ms,
+                "planner_us_per_agent": 1e3 * planner_ms / (agvs * args.jobs),
                 "rest_ms_per_step": rest_ms,
                 "wall_clock_s": total,
             }
@@ -166,20 +173,24 @@ def main(argv: list[str] | None = None) -> None:
         "over finished jobs. Caps: `paper` jobs stop at "
         f"{args.max_agent_actions:,} busy-AGV actions, jobs on other maps at "
         f"{args.large_max_steps:,} env steps; any job after {args.stall_steps:,} steps without a "
-        "goal. Planner ms = one call for the whole row's batch of jobs (first call excluded); "
+        "goal. Legs/step = legs (pick up, deliver, return) finished per env step, pods/h = "
+        f"pods returned per hour at {args.seconds_per_step:g} s per step (means over jobs). "
+        "Planner ms = one call for the whole row's batch of jobs (first call excluded), "
+        "us/agent = per planned agent (jobs x AGVs); "
         "rest ms = the env step and the evaluation's bookkeeping, same run. Timings on a shared "
         "2-core machine (other jobs running): compare within a run.",
         "",
         "| planner | layout | AGVs | completion | finished | action length | makespan | moves | "
-        "collisions | planner ms/step | rest ms/step |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "collisions | legs/step | pods/h | planner ms/step | us/agent | rest ms/step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['planner']} | {r['layout']} | {r['agvs']} | {100 * r['completion_degree']:.2f}% "
             f"| {r['finished']}/{r['jobs']} | {num(r['action_length'])} | {num(r['makespan'])} "
-            f"| {num(r['moves'])} | {r['collisions']} | {r['planner_ms_per_step']:.2f} "
-            f"| {r['rest_ms_per_step']:.2f} |"
+            f"| {num(r['moves'])} | {r['collisions']} | {num(r['legs_per_step'], 3)} "
+            f"| {num(r['pods_per_hour'], 1)} | {r['planner_ms_per_step']:.2f} "
+            f"| {r['planner_us_per_agent']:.2f} | {r['rest_ms_per_step']:.2f} |"
         )
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
