@@ -16,9 +16,10 @@ per batched step over the repeats and the ratio evaluate / bare.
 
 **Planner scaling.** PIBT and token passing alone on one generated map with room for the largest
 fleet (``--scale-layout``, default ``grid128``: 127x127, 7,056 pods, 512 start cells), fleets
-of ``--scale-agvs``: milliseconds of one batched planner call and per planned agent over
-``--scale-steps`` steps after ``--scale-warmup`` untimed ones (the fleet has left the start
-rows and queues at the stations), and the per-agent cost relative to the smallest fleet.
+of ``--scale-agvs``, ``--scale-steps`` steps from the jobs' start: milliseconds of one batched
+planner call and per planned agent, apart for the start window (``--scale-start`` steps, in
+which every AGV leaves the start rows at once) and the running steps after it, and the
+per-agent cost relative to the smallest fleet.
 
 Timings are wall clock on a machine that may be shared: the load average is printed next to
 them; compare within a run.
@@ -43,7 +44,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import load_average  # noqa: E402
-from planner_job import GENERATED, Timed  # noqa: E402
+from planner_job import GENERATED  # noqa: E402
 
 from sdqn_torchrl.envs import RMFSEnv, WarehouseLayout  # noqa: E402
 from sdqn_torchrl.evaluation import evaluate_policy  # noqa: E402
@@ -124,37 +125,37 @@ def overhead_row(layout: WarehouseLayout, agvs: int, shield: str, args) -> dict:
 
 def scale_row(layout: WarehouseLayout, planner: str, agvs: int, args) -> dict:
     env = RMFSEnv(layout, num_agvs=agvs, batch_size=[args.scale_jobs], seed=0, max_steps=10**6)
-    planner_module = make_planner(planner, layout)
-    policy = Timed(planner_module)
-    stats = getattr(planner_module, "stats", None)  # token passing: searches, -, failed ones
+    policy = make_planner(planner, layout)
+    stats = getattr(policy, "stats", None)  # token passing: searches, -, failed ones
+    seconds = [0.0, 0.0]  # planner seconds of the start window and of the steps after it
+    env_seconds = 0.0
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         env.set_seed(args.job_seed)
         td = env.reset()
-        # untimed: the first steps, where every AGV drives out of the start rows at once
-        for _ in range(args.scale_warmup):
-            td = step_mdp(env.step(policy(td)), exclude_action=True)
-        policy.calls, policy.seconds = max(policy.calls, 1), 0.0
-        before = stats.copy() if stats is not None else None
-        start = time.perf_counter()
-        for _ in range(args.scale_steps):
-            td = step_mdp(env.step(policy(td)), exclude_action=True)
-        seconds = time.perf_counter() - start
-    planner_ms = 1e3 * policy.seconds / args.scale_steps
-    searches, failed = (
-        (int(stats[0] - before[0]), int(stats[2] - before[2])) if stats is not None else (0, 0)
-    )
+        td = policy(td)  # the first call (tables, compilation): not timed
+        for step in range(args.scale_steps):
+            if step:
+                tic = time.perf_counter()
+                td = policy(td)
+                seconds[step >= args.scale_start] += time.perf_counter() - tic
+            tic = time.perf_counter()
+            td = step_mdp(env.step(td), exclude_action=True)
+            env_seconds += time.perf_counter() - tic
+    start_ms = 1e3 * seconds[0] / max(args.scale_start - 1, 1)
+    running_ms = 1e3 * seconds[1] / max(args.scale_steps - args.scale_start, 1)
+    decisions = agvs * args.scale_jobs
     return {
         "planner": planner,
         "layout": layout.name,
         "agvs": agvs,
         "jobs": args.scale_jobs,
-        "steps": args.scale_steps,
-        "planner_ms": planner_ms,
-        "per_agent_us": 1e3 * planner_ms / (agvs * args.scale_jobs),
-        "step_ms": 1e3 * (seconds - policy.seconds) / args.scale_steps,
-        "first_call_s": policy.first_call,
-        "searches": searches,
-        "failed_searches": failed,
+        "start_ms": start_ms,
+        "running_ms": running_ms,
+        "start_us": 1e3 * start_ms / decisions,
+        "running_us": 1e3 * running_ms / decisions,
+        "env_ms": 1e3 * env_seconds / args.scale_steps,
+        "searches": int(stats[0]) if stats is not None else 0,
+        "failed_searches": int(stats[2]) if stats is not None else 0,
         "load": load_average(),
     }
 
@@ -171,8 +172,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scale-agvs", nargs="*", type=int, default=[64, 128, 256, 512])
     parser.add_argument("--scale-planners", nargs="+", default=["pibt", "token_passing"])
     parser.add_argument("--scale-jobs", type=int, default=2)
-    parser.add_argument("--scale-warmup", type=int, default=150, help="untimed steps first")
-    parser.add_argument("--scale-steps", type=int, default=100)
+    parser.add_argument("--scale-steps", type=int, default=600, help="steps per fleet")
+    parser.add_argument(
+        "--scale-start", type=int, default=50, help="steps of the start window (timed apart)"
+    )
     parser.add_argument("--out", default=None, help="markdown file to write (default: print)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -234,30 +237,34 @@ def main(argv: list[str] | None = None) -> None:
             "## Planner cost per step and per agent",
             "",
             f"Each planner alone on `{args.scale_layout}`, {args.scale_jobs} jobs per batch, "
-            f"{args.scale_steps} steps timed after {args.scale_warmup} untimed ones (job seed "
-            f"{args.job_seed}). Planner ms = one batched call; per agent = planner ms / "
-            "(jobs x AGVs); relative = per-agent cost / its value at the smallest fleet; env "
-            "ms = the env step and `step_mdp` of the same loop; searches = token passing's "
-            "space-time searches per agent and step, failed = the share that found no plan "
-            "(the AGV holds its cell and searches again the next step).",
+            f"{args.scale_steps} steps from the jobs' start (job seed {args.job_seed}), the "
+            "first call (tables, compilation) not timed. Planner ms = one batched call, over "
+            f"the start window (steps 1-{args.scale_start - 1}: every AGV leaves the start rows "
+            f"at once) and over the running steps ({args.scale_start}-{args.scale_steps - 1}); "
+            "us per agent = planner ms / (jobs x AGVs); relative = per-agent cost / its value "
+            "at the smallest fleet; env ms = the env step and `step_mdp`; searches = token "
+            "passing's space-time searches per agent and step, failed = the share that found "
+            "no plan (the AGV holds its cell and searches again the next step).",
             "",
-            "| planner | AGVs | planner ms/step | us per agent | relative | env ms/step | "
-            "searches per agent-step | failed | load (1, 5, 15 min) |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| planner | AGVs | start ms/step | us per agent | relative | running ms/step "
+            "| us per agent | relative | env ms/step | searches per agent-step | failed "
+            "| load (1, 5, 15 min) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         base = {}
         for r in scaling:
-            ref = base.setdefault(r["planner"], r["per_agent_us"])
-            decisions = r["agvs"] * r["jobs"] * r["steps"]
+            ref = base.setdefault(r["planner"], r)
+            decisions = r["agvs"] * r["jobs"] * args.scale_steps
             searched = (
                 f"{r['searches'] / decisions:.3f} | {r['failed_searches'] / r['searches']:.0%}"
                 if r["searches"]
                 else "- | -"
             )
             lines.append(
-                f"| {r['planner']} | {r['agvs']} | {r['planner_ms']:.2f} "
-                f"| {r['per_agent_us']:.2f} | {r['per_agent_us'] / ref:.2f}x "
-                f"| {r['step_ms']:.2f} | {searched} | {r['load']} |"
+                f"| {r['planner']} | {r['agvs']} | {r['start_ms']:.2f} | {r['start_us']:.2f} "
+                f"| {r['start_us'] / ref['start_us']:.2f}x | {r['running_ms']:.2f} "
+                f"| {r['running_us']:.2f} | {r['running_us'] / ref['running_us']:.2f}x "
+                f"| {r['env_ms']:.2f} | {searched} | {r['load']} |"
             )
     text = "\n".join(lines) + "\n"
     if args.out:

@@ -45,6 +45,9 @@ commands:
     writes: [planner_job_grid64.md, planner_job_grid64.csv]
   - run: python benchmarks/pibt_jobs.py --grid
     writes: [pibt_jobs.md]
+  - run: nice -n 10 python benchmarks/eval_overhead.py --out results/eval_overhead.md
+    writes: [eval_overhead.md]
+    note: run under flock /tmp/heavy.lock on the shared 2-core machine (a training run beside it); the load averages are in the file
   - run: nice -n 10 python benchmarks/learned_vs_planners.py --agvs 2 4 8 --jobs 10 --policies pibt token_passing token_passing_zones ann snn --out results/learned_vs_planners.md
     writes: [learned_vs_planners.md, learned_vs_planners.json]
   - run: python benchmarks/bench_snn_latency.py
