@@ -159,23 +159,23 @@ def _mix(x: torch.Tensor) -> torch.Tensor:
     return x ^ _shift_right(x, 31)
 
 
-def _state_hash(td: TensorDictBase, width: int, cells: int, leg: torch.Tensor) -> torch.Tensor:
+def _state_hash(
+    td: TensorDictBase, weights: torch.Tensor, agent: torch.Tensor, leg: torch.Tensor
+) -> torch.Tensor:
     """An int64 fingerprint ``[N]`` of (position, last position) of every agent, and ``leg``.
 
     Each (agent, state) pair is mixed on its own and the mixed values are summed (wrapping),
     so the fingerprint costs a few element-wise ops over all agents at once: equal states give
-    equal fingerprints, different ones collide with probability about ``2**-64``. ``leg``
-    (int64 ``[N]``, the number of goal events so far) enters as one more term, so states of
-    earlier legs never match the current leg's.
+    equal fingerprints, different ones collide with probability about ``2**-64``. ``weights``
+    (int64 ``[2, 2]``) turn a (position, last position) pair into one state code, ``agent`` is
+    ``arange(A)``; ``leg`` (int64 ``[N]``, the goal events so far) shifts the sum, so states of
+    earlier legs do not match the current leg's.
     """
     pos = td.get(("agents", "position"))
     last = td.get(("agents", "last_position"))
-    code = (pos[..., 0] * width + pos[..., 1]) * cells + last[..., 0] * width + last[..., 1]
-    code = code.reshape(leg.shape[0], -1).long()
-    agents = code.shape[-1]
-    agent = torch.arange(agents, dtype=torch.int64, device=code.device)
-    # agent terms mix non-negative keys, the leg term negative ones: no input is shared
-    return _mix(code * agents + agent).sum(-1) + _mix(-1 - leg)
+    code = (pos * weights[0]).sum(-1) + (last * weights[1]).sum(-1)
+    key = code.reshape(leg.shape[0], -1) * agent.shape[0] + agent
+    return _mix(key).sum(-1) + leg * _MIX1
 
 
 def _synchronize(device: torch.device) -> None:
@@ -337,7 +337,6 @@ def evaluate_policy(
         n = batch.numel()
         dev = td.device if td.device is not None else torch.device("cpu")
         flat = lambda t: t.reshape(n, -1)  # noqa: E731
-
         agents = td.get(("agents", "position")).shape[-2]
 
         active = torch.ones(n, dtype=torch.bool, device=dev)
@@ -355,6 +354,9 @@ def evaluate_policy(
         history = torch.full((n, window), -1, dtype=torch.int64, device=dev)
         hist_len = torch.zeros(n, dtype=torch.int64, device=dev)
         leg = torch.zeros(n, dtype=torch.int64, device=dev)
+        # state code (row * W + col) * cells + last_row * W + last_col, as two dot products
+        weights = torch.tensor([[width * cells, cells], [width, 1]], device=dev)
+        agent = torch.arange(agents, dtype=torch.int64, device=dev)
         has_overrides = "safety_overrides" in td.keys()
         policy_seconds, first_call_seconds, calls = 0.0, math.nan, 0
 
@@ -399,27 +401,27 @@ def evaluate_policy(
                 returned = torch.where(active, flat(nxt.get("pods_returned"))[:, 0], returned)
                 just_finished = active & (returned >= num_pods)
                 finished |= just_finished
-                ended = flat(nxt.get("done")).any(-1) & active
+                live = active & ~just_finished  # still running after this step, unless stopped
+                ended = flat(nxt.get("done")).any(-1)
                 since_goal = torch.where(goal, 0, since_goal + 1)
                 # within-leg cycle detection on the post-step state
                 if detect_cycles:
-                    # the leg enters the fingerprint: earlier legs' entries never match
+                    # the leg enters the fingerprint: earlier legs' entries do not match
                     leg += goal
-                    h = _state_hash(nxt, width, cells, leg)
+                    h = _state_hash(nxt, weights, agent, leg)
                     hist_len = torch.where(goal, 0, hist_len)
                     seen = (history == h.unsqueeze(-1)).any(-1)
                     slot = (hist_len % window).unsqueeze(-1)
                     history.scatter_(1, slot, h.unsqueeze(-1))
                     hist_len = hist_len + 1
-                    stop = seen & ~goal
+                    stop = (seen & ~goal) | (since_goal >= stall_steps)
                 else:
-                    stop = torch.zeros_like(active)
-                stop |= since_goal >= stall_steps
-                newly_stuck = active & ~just_finished & stop
+                    stop = since_goal >= stall_steps
+                newly_stuck = live & stop
                 stuck |= newly_stuck
                 if max_agent_actions is not None:
-                    capped |= active & ~just_finished & (counts[:, 2] >= max_agent_actions)
-                active = active & ~just_finished & ~ended & ~newly_stuck & ~capped
+                    capped |= live & (counts[:, 2] >= max_agent_actions)
+                active = live & ~ended & ~newly_stuck & ~capped
                 if (step + 1) % _CHECK_EVERY == 0 and not bool(active.any()):
                     break
                 td = step_mdp(td, exclude_action=True)
