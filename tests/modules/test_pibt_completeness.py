@@ -44,7 +44,7 @@ def run_job(layout: WarehouseLayout, num_agvs: int, seed: int) -> tuple[bool, in
 @pytest.mark.xfail(
     reason="known deadlocks: dense fleets on small generated maps with one or two stations jam "
     "(loaded AGVs lifting beside a held dead-end zone wall in the AGV the zone's holder must "
-    "push); the failing seeds are in the assertion message. Strict: a fix makes this XPASS, "
+    "push); the first failing seed is in the assertion message (benchmarks/pibt_completeness.py lists all). Strict: a fix makes this XPASS, "
     "then drop the marker",
     strict=True,
 )
@@ -58,4 +58,5 @@ def test_pibt_finishes_every_job_on_200_generated_layouts():
         finished, steps, collisions = run_job(layout, num_agvs, seed)
         if not finished or collisions:
             failures.append(f"seed {seed}: {layout!r}, {num_agvs} AGVs, {steps} steps")
+            break  # one counterexample settles the property (the benchmark lists them all)
     assert not failures, "\n".join(failures)

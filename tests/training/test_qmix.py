@@ -17,27 +17,12 @@ from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.training import load_qnet, make_env
 from sdqn_torchrl.training.qmix import build_qmix_objective, make_qmix_mixer, train_qmix
 from sdqn_torchrl.training.value_decomposition import team_transitions
+from tests.training.team_runs import team_config
 
 
 def qmix_config(**algo) -> TrainConfig:
     """A QMIX run of a few seconds: 4 warehouses x 2 AGVs, 128 frames, short evaluations."""
-    cfg = TrainConfig(algo=QMIXConfig(mixing_embed_dim=8))
-    cfg.env.num_envs = 4
-    cfg.env.num_agvs = 2
-    cfg.algo.total_frames = 128
-    cfg.algo.frames_per_batch = 64
-    cfg.algo.init_random_frames = 64
-    cfg.algo.batch_size = 16
-    cfg.algo.buffer_size = 1000
-    cfg.eval.jobs = 1
-    cfg.eval.max_steps = 20
-    cfg.eval.every_frames = 64
-    cfg.checkpoint_every_frames = 64
-    cfg.logger.log_every_frames = 64
-    cfg.progress = False
-    for key, value in algo.items():
-        setattr(cfg.algo, key, value)
-    return cfg
+    return team_config(QMIXConfig(mixing_embed_dim=8), **algo)
 
 
 def test_team_transitions_keep_the_state_now_and_next():

@@ -17,27 +17,12 @@ from sdqn_torchrl.config import TrainConfig, VDNConfig
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.training import CheckpointMismatchError, load_qnet, make_env, train_dqn
 from sdqn_torchrl.training.vdn import build_vdn_objective, team_transitions, train_vdn
+from tests.training.team_runs import team_config
 
 
 def vdn_config(**algo) -> TrainConfig:
     """A VDN run of a few seconds: 4 warehouses x 2 AGVs, 128 frames, short evaluations."""
-    cfg = TrainConfig(algo=VDNConfig())
-    cfg.env.num_envs = 4
-    cfg.env.num_agvs = 2
-    cfg.algo.total_frames = 128
-    cfg.algo.frames_per_batch = 64
-    cfg.algo.init_random_frames = 64
-    cfg.algo.batch_size = 16
-    cfg.algo.buffer_size = 1000
-    cfg.eval.jobs = 1
-    cfg.eval.max_steps = 20
-    cfg.eval.every_frames = 64
-    cfg.checkpoint_every_frames = 64
-    cfg.logger.log_every_frames = 64
-    cfg.progress = False
-    for key, value in algo.items():
-        setattr(cfg.algo, key, value)
-    return cfg
+    return team_config(VDNConfig(), **algo)
 
 
 def test_team_transitions_sum_the_rewards_and_keep_the_root_done():
