@@ -20,7 +20,8 @@ commands:
   - run: python benchmarks/shielded_curve.py results/shielded_rl/from_scratch_2agv results/shielded_rl/from_scratch_4agv results/shielded_rl/from_scratch_8agv results/shielded_rl/finetune_8agv --out results/shielded_rl/curves.md
     writes: [shielded_rl/curves.md, shielded_rl/curves.png]
     note: the two run folders are sdqn-archive copies (ARCHIVE.json) of sdqn-train experiment=shielded_8agv and experiment=shielded_finetune_8agv collector=single, both stopped by SIGINT
-  - run: nice python benchmarks/learned_vs_planners.py --agvs 8 --jobs 10 --policies pibt token_passing ann --shields pibt --source 8=results/shielded_rl/from_scratch_8agv --override 8=eval.pibt_mode=replan --override 8=eval.pibt_age_fallback=null --out results/shielded_rl/test_jobs_8agv.md
+  - run: nice -n 5 python benchmarks/learned_vs_planners.py --agvs 8 --jobs 10 --policies pibt token_passing ann --shields pibt --planner-seeds 5 --source 8=results/shielded_rl/from_scratch_8agv --override 8=eval.pibt_mode=replan --override 8=eval.pibt_age_fallback=null --out results/shielded_rl/test_jobs_8agv.md
+    note: from_scratch_8agv is an sdqn-archive copy of sdqn-train experiment=shielded_8agv, stopped by SIGINT at 833,536 frames, resumed with resume=runs/shielded_8agv (without its replay buffer, save_buffer=false) and stopped by SIGINT at 1,301,376 frames
     writes: [shielded_rl/test_jobs_8agv.md, shielded_rl/test_jobs_8agv.json]
   - run: nice -n 5 python benchmarks/learned_vs_planners.py --agvs 2 --jobs 10 --policies pibt token_passing ann --shields pibt --planner-seeds 5 --source 2=results/shielded_rl/from_scratch_2agv --override 2=eval.pibt_mode=replan --override 2=eval.pibt_age_fallback=null --out results/shielded_rl/test_jobs_2agv.md
     writes: [shielded_rl/test_jobs_2agv.md, shielded_rl/test_jobs_2agv.json]
