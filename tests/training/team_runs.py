@@ -1,6 +1,12 @@
-"""Run configs shared by the value-decomposition tests (VDN, QMIX): a few seconds each."""
+"""Run configs and the ``sdqn-train`` smoke run shared by the multi-agent learners' tests."""
 
 from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 from sdqn_torchrl.config import TrainConfig
 
@@ -25,3 +31,18 @@ def team_config(algo, **overrides) -> TrainConfig:
     for key, value in overrides.items():
         setattr(cfg.algo, key, value)
     return cfg
+
+
+def run_sdqn_train(tmp_path: Path, args: list[str]) -> dict:
+    """``sdqn-train <args>`` in a fresh process (one OpenMP thread), writing into
+    ``tmp_path/run``; fails with the run's stderr, else returns its ``summary.json``."""
+    out = subprocess.run(
+        [sys.executable, "-m", "sdqn_torchrl.apps.train", *args, f"hydra.run.dir={tmp_path}/run"],
+        cwd=tmp_path,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads((tmp_path / "run" / "summary.json").read_text())

@@ -2,11 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-
 import pytest
 import torch
 
@@ -19,6 +14,7 @@ from sdqn_torchrl.training.policy_gradient import (
     make_gae,
     make_pg_loss,
 )
+from tests.training.team_runs import run_sdqn_train
 
 
 def marl_config(name: str, **algo) -> TrainConfig:
@@ -98,16 +94,6 @@ def test_sdqn_train_runs(tmp_path, name):
         "eval.max_steps=20",
         "progress=false",
         "logger=none",
-        f"hydra.run.dir={tmp_path}/run",
     ]
-    out = subprocess.run(
-        [sys.executable, "-m", "sdqn_torchrl.apps.train", *args],
-        cwd=tmp_path,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    summary = run_sdqn_train(tmp_path, args)
     assert summary["algo"] == name and summary["frames"] == 64 and summary["updates"] == 2

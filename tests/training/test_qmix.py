@@ -2,11 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -17,7 +12,7 @@ from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.training import load_qnet, make_env
 from sdqn_torchrl.training.qmix import build_qmix_objective, make_qmix_mixer, train_qmix
 from sdqn_torchrl.training.value_decomposition import team_transitions
-from tests.training.team_runs import team_config
+from tests.training.team_runs import run_sdqn_train, team_config
 
 
 def qmix_config(**algo) -> TrainConfig:
@@ -122,16 +117,6 @@ def test_sdqn_train_algo_qmix_runs(tmp_path):
         "eval.max_steps=20",
         "progress=false",
         "logger=none",
-        f"hydra.run.dir={tmp_path}/run",
     ]
-    out = subprocess.run(
-        [sys.executable, "-m", "sdqn_torchrl.apps.train", *args],
-        cwd=tmp_path,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    summary = run_sdqn_train(tmp_path, args)
     assert summary["algo"] == "qmix" and summary["frames"] == 64 and summary["updates"] == 2

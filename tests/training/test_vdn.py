@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
-import os
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -17,7 +13,7 @@ from sdqn_torchrl.config import TrainConfig, VDNConfig
 from sdqn_torchrl.modules import PaperQNet
 from sdqn_torchrl.training import CheckpointMismatchError, load_qnet, make_env, train_dqn
 from sdqn_torchrl.training.vdn import build_vdn_objective, team_transitions, train_vdn
-from tests.training.team_runs import team_config
+from tests.training.team_runs import run_sdqn_train, team_config
 
 
 def vdn_config(**algo) -> TrainConfig:
@@ -120,16 +116,6 @@ def test_sdqn_train_algo_vdn_runs(tmp_path):
         "eval.max_steps=20",
         "progress=false",
         "logger=none",
-        f"hydra.run.dir={tmp_path}/run",
     ]
-    out = subprocess.run(
-        [sys.executable, "-m", "sdqn_torchrl.apps.train", *args],
-        cwd=tmp_path,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    summary = run_sdqn_train(tmp_path, args)
     assert summary["algo"] == "vdn" and summary["frames"] == 64 and summary["updates"] == 2
