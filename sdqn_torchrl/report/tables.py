@@ -237,6 +237,22 @@ def _read_latency(path: Path) -> list[dict]:
     return rows
 
 
+def _export_energy(entry) -> tuple[Path | None, dict, dict]:
+    """``(export.json, its energy record, model -> estimated uJ)`` of a ``fleet_runs`` entry
+    (the first directory with an export); ``(None, {}, {})`` if none has one."""
+    run = _first_with(run_dirs(entry), "export/export.json")
+    if run is None:
+        return None, {}, {}
+    path = run / "export" / "export.json"
+    energy = json.loads(path.read_text()).get("energy", {})
+    estimates = {
+        e["model"]: e["estimated_uJ"]
+        for e in energy.get("estimates", [])
+        if not isinstance(e["estimated_uJ"], list)  # ranges have no single cell
+    }
+    return path, energy, estimates
+
+
 def _section_table3(cfg) -> list[str]:
     lines = [
         "## Table III analogues: latency measured here, energy ESTIMATED",
@@ -257,17 +273,10 @@ def _section_table3(cfg) -> list[str]:
         lines += [f"Latency: {NOT_RUN}.", ""]
     body = []
     for agvs, entry in cfg.fleet_runs.items():
-        run = _first_with(run_dirs(entry), "export/export.json")
-        exp = run / "export" / "export.json" if run is not None else None
-        if exp is None or not exp.is_file():
+        exp, energy, est = _export_energy(entry)
+        if exp is None:
             body.append([agvs, NOT_RUN, "-", "-", "-", "-"])
             continue
-        energy = json.loads(exp.read_text()).get("energy", {})
-        est = {
-            e["model"]: e["estimated_uJ"]
-            for e in energy.get("estimates", [])
-            if not isinstance(e["estimated_uJ"], list)
-        }
         body.append(
             [
                 agvs,
@@ -326,15 +335,7 @@ def _decision_latency(cfg) -> list[str]:
         per_decision = 1e3 / (jobs * agvs)  # ms per batched step -> us per AGV decision
         net_us = row["network_ms_per_step"] * per_decision
         shield_us = row["planner_or_shield_ms_per_step"] * per_decision
-        run = _first_with(run_dirs(cfg.fleet_runs.get(str(agvs))), "export/export.json")
-        energy = {}
-        if run is not None:
-            energy = json.loads((run / "export" / "export.json").read_text()).get("energy", {})
-        est = {
-            e["model"]: e["estimated_uJ"]
-            for e in energy.get("estimates", [])
-            if not isinstance(e["estimated_uJ"], list)
-        }
+        _, _, est = _export_energy(cfg.fleet_runs.get(str(agvs)))
         body.append(
             [
                 agvs,

@@ -17,6 +17,7 @@ from sdqn_torchrl.transforms import (
     StepsSinceGoal,
 )
 from sdqn_torchrl.transforms.encoding import FLEET_CHANNELS
+from sdqn_torchrl.transforms.safety import PIBT_STRICT_ZONES
 from sdqn_torchrl.transforms.step_cost import BusyStepCost, OverridePenalty
 
 __all__ = [
@@ -44,7 +45,7 @@ def pibt_options(cfg: Any) -> dict:
     """
     ev = cfg.eval
     strict = getattr(ev, "pibt_strict_zones", True)
-    if strict not in (True, False, "after_stall"):
+    if strict not in PIBT_STRICT_ZONES:
         raise ValueError(
             f"eval.pibt_strict_zones must be true, false or after_stall, got {strict!r}"
         )

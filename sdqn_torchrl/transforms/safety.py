@@ -17,6 +17,9 @@ from sdqn_torchrl.transforms._counter import count_spec, reset_count, with_state
 
 __all__ = ["SafetyFilter"]
 
+#: The values of ``pibt_strict_zones`` (see :class:`SafetyFilter`).
+PIBT_STRICT_ZONES = (True, False, "after_stall")
+
 
 class SafetyFilter(Transform):
     """Inverse (action) transform that turns every move that would collide into "stay".
@@ -201,7 +204,7 @@ class SafetyFilter(Transform):
             )
         self.fallback = fallback
         self.pibt_mode = pibt_mode
-        if pibt_strict_zones not in (True, False, "after_stall"):
+        if pibt_strict_zones not in PIBT_STRICT_ZONES:
             raise ValueError(
                 f"SafetyFilter: pibt_strict_zones must be True, False or 'after_stall', got "
                 f"{pibt_strict_zones!r}."
