@@ -109,6 +109,7 @@ def pibt_step(
     planned=None,
     proposal_zones=None,
     keep_agents=True,
+    distance_first=False,
 ):  # pragma: no cover - compiled
     """One PIBT step for ``N`` envs of ``A`` agents; returns the actions int64 ``[N, A]``.
 
@@ -136,6 +137,9 @@ def pibt_step(
             ``None``: everywhere.
         keep_agents: with ``minimal``, keep the agents whose proposal holds in an env whose
             joint proposal is unsafe (``False``: PIBT plans that env whole).
+        distance_first: every busy agent orders its candidates by distance first and by the
+            preference among moves of equal distance (the preference only breaks PIBT's ties);
+            ``proposal`` is still the preference's own first legal move.
     """
     n_envs, n_agents = cell.shape
     size = passable.shape[1]
@@ -178,7 +182,7 @@ def pibt_step(
                 if idle[n, i] or t < 0:
                     score[a] = 1.0 if a == STAY else 0.0
                     second[a] = 0.0
-                elif minimal and top[n, i]:
+                elif (minimal and top[n, i]) or distance_first:
                     # distance first (the progress guarantee only needs a shortest-path move),
                     # the policy's choice among moves of equal distance
                     score[a] = -float(distance[load, t, v])
@@ -245,8 +249,8 @@ def pibt_step(
                             prop[i] = a
                             break
                     net_a = prop[i]
-                    if top[n, i]:
-                        has_top = True
+                    if top[n, i] or distance_first:
+                        has_top = has_top or top[n, i]
                         # the policy's own proposal, for the caller's override count
                         best_v = -np.inf
                         for r in range(5):
@@ -491,6 +495,7 @@ class PIBTPlanner:
         minimal: bool = False,
         proposal_zones: bool | str = True,
         keep_agents: bool = True,
+        distance_first: bool = False,
     ) -> torch.Tensor:
         """Actions int64 ``[*B, A]`` on ``position``'s device.
 
@@ -518,6 +523,8 @@ class PIBTPlanner:
                 stalled (``stall_fallback``) since the job started.
             keep_agents: with ``minimal``, whether agents whose proposal holds are kept when
                 their env's joint proposal is unsafe (else PIBT plans that env whole).
+            distance_first: order every busy agent's candidates by distance-to-go first, the
+                preference breaking ties only (PIBT with learned tie-breaks).
         """
         lead = position.shape[:-2]
         n_agents = position.shape[-2]
@@ -613,6 +620,7 @@ class PIBTPlanner:
             planned,
             zones_per_env,
             bool(keep_agents),
+            bool(distance_first),
         )
         self.last_top = top
         self.last_proposal = proposal

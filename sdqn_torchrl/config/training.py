@@ -57,6 +57,10 @@ class EvalConfig:
     # after_stall: trusted until an AGV of the env stalls, strict for the rest of the job (a typed
     # bool | str union is not expressible in OmegaConf, hence Any; SafetyFilter checks it)
     pibt_strict_zones: Any = True
+    # with safety_fallback=pibt: "values" (candidates ordered by the network's action values) or
+    # "distance_first" (distance-to-go first, the values only break ties: PIBT with the
+    # network's tie-breaks)
+    pibt_preference: str = "values"
     output_suffix: str = ""  # sdqn-eval writes evaluation<suffix>.json / shields<suffix>.json, .md
 
 

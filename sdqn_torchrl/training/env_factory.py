@@ -17,7 +17,7 @@ from sdqn_torchrl.transforms import (
     StepsSinceGoal,
 )
 from sdqn_torchrl.transforms.encoding import FLEET_CHANNELS
-from sdqn_torchrl.transforms.safety import PIBT_STRICT_ZONES
+from sdqn_torchrl.transforms.safety import PIBT_PREFERENCES, PIBT_STRICT_ZONES
 from sdqn_torchrl.transforms.step_cost import BusyStepCost, OverridePenalty
 
 __all__ = [
@@ -34,7 +34,7 @@ EXECUTED_ACTION = ("agents", "executed_action")
 
 
 def pibt_options(cfg: Any) -> dict:
-    """The PIBT shield's mode, stall fallback and zone strictness of ``cfg.eval``.
+    """The PIBT shield's mode, stall fallback, zone strictness and preference order of ``cfg.eval``.
 
     Configs written before these options existed get the shield's defaults.
 
@@ -49,10 +49,16 @@ def pibt_options(cfg: Any) -> dict:
         raise ValueError(
             f"eval.pibt_strict_zones must be true, false or after_stall, got {strict!r}"
         )
+    preference = getattr(ev, "pibt_preference", "values")
+    if preference not in PIBT_PREFERENCES:
+        raise ValueError(
+            f"eval.pibt_preference must be one of {list(PIBT_PREFERENCES)}, got {preference!r}"
+        )
     return {
         "pibt_mode": getattr(ev, "pibt_mode", "minimal"),
         "pibt_stall_fallback": getattr(ev, "pibt_stall_fallback", 16),
         "pibt_strict_zones": strict,
+        "pibt_preference": preference,
     }
 
 

@@ -20,6 +20,9 @@ __all__ = ["SafetyFilter"]
 #: The values of ``pibt_strict_zones`` (see :class:`SafetyFilter`).
 PIBT_STRICT_ZONES = (True, False, "after_stall")
 
+#: The values of ``pibt_preference`` (see :class:`SafetyFilter`).
+PIBT_PREFERENCES = ("values", "distance_first")
+
 
 class SafetyFilter(Transform):
     """Inverse (action) transform that turns every move that would collide into "stay".
@@ -133,6 +136,12 @@ class SafetyFilter(Transform):
             ``"after_stall"``: trusted until an agent of the env stalls (stall fallback), strict
             for the rest of the job; a planner that never stalls is left alone, but a zone
             filled before the first stall can still deadlock (no completeness argument).
+        pibt_preference: with ``fallback="pibt"``: ``"values"`` (default): each agent's
+            candidates are ordered by the policy's action values. ``"distance_first"``: by
+            distance-to-go first, the values breaking ties among moves of equal distance only,
+            i.e. PIBT whose random tie-breaks are replaced by the policy's choice (the policy
+            cannot make an agent wait or detour; overrides still count the executed next cells
+            that differ from the policy's own first choice).
         pibt_seed: seed of the shield's priority offsets and tie breaks.
         layout: the :class:`~sdqn_torchrl.envs.WarehouseLayout` for ``fallback="pibt"``
             (default: the parent env's ``layout``).
@@ -183,6 +192,7 @@ class SafetyFilter(Transform):
         pibt_mode: str = "minimal",
         pibt_stall_fallback: int | None = 16,
         pibt_strict_zones: bool | str = True,
+        pibt_preference: str = "values",
         layout=None,
         pibt_keys: dict[str, NestedKey] | None = None,
     ) -> None:
@@ -210,6 +220,12 @@ class SafetyFilter(Transform):
                 f"{pibt_strict_zones!r}."
             )
         self.pibt_strict_zones = pibt_strict_zones
+        if pibt_preference not in PIBT_PREFERENCES:
+            raise ValueError(
+                f"SafetyFilter: pibt_preference must be one of {PIBT_PREFERENCES}, got "
+                f"{pibt_preference!r}."
+            )
+        self.pibt_preference = pibt_preference
         self.pibt_age_fallback = None if pibt_age_fallback is None else int(pibt_age_fallback)
         self.pibt_stall_fallback = None if pibt_stall_fallback is None else int(pibt_stall_fallback)
         self.pibt_seed = int(pibt_seed)
@@ -330,6 +346,7 @@ class SafetyFilter(Transform):
             stall_fallback=self.pibt_stall_fallback,
             minimal=self.pibt_mode == "minimal",
             proposal_zones=self.pibt_strict_zones,
+            distance_first=self.pibt_preference == "distance_first",
         )
         # an override is a changed next cell: the executed one is neither the cell the proposal
         # (each agent's first legal action by the preference) asks for, nor the cell the env

@@ -413,3 +413,77 @@ def test_no_detour_into_a_dead_end_finishes_a_jam_of_loaded_agvs():
         if bool((phase == PHASE_IDLE).all()):
             break
     assert bool((phase == PHASE_IDLE).all()), f"{int((phase == PHASE_IDLE).sum())}/8 delivered"
+
+
+# ---------------------------------------------------------------- distance-first preferences
+
+
+@pytest.mark.parametrize("mode", ["minimal", "replan"])
+def test_distance_first_values_only_break_ties_among_shortest_moves(mode):
+    # one AGV (no conflicts): every executed move of the busy AGV is a shortest move, and among
+    # the shortest moves it is the one the values rank first, whatever they say about the rest
+    env = TransformedEnv(
+        RMFSEnv("paper", num_agvs=1, batch_size=[6], seed=3),
+        SafetyFilter(
+            fallback="pibt",
+            pibt_mode=mode,
+            pibt_preference="distance_first",
+            executed_action_key=("agents", "executed"),
+        ),
+    )
+    distances = DistanceValues(env.base_env.layout)
+    values = RandomValues(7)
+    td = env.reset()
+    ties = 0
+    for _ in range(120):
+        td = values(td)
+        dist = -distances(td.clone())["agents", "action_value"]  # distance-to-go after each move
+        legal = td["agents", "action_mask"]
+        dist = torch.where(legal, dist, torch.full_like(dist, float(_UNREACHABLE)))
+        shortest = dist == dist.min(-1, keepdim=True).values
+        busy = td["agents", "phase"].squeeze(-1) != PHASE_IDLE
+        td = env.step(td)
+        executed = td["next", "agents", "executed"]
+        ranked = torch.where(shortest, td["agents", "action_value"], torch.tensor(-1.0))
+        assert bool(shortest.gather(-1, executed.unsqueeze(-1)).squeeze(-1)[busy].all())
+        assert torch.equal(executed[busy], ranked.argmax(-1)[busy])
+        ties += int((shortest.sum(-1) > 1)[busy].sum())
+        td = step_mdp(td)
+    assert ties > 0  # the case the option is for happened
+
+
+def test_distance_first_with_distance_values_is_pibt():
+    # equal values on equal distances leave PIBT's own random tie-breaks: PIBT exactly
+    env = TransformedEnv(
+        RMFSEnv("paper", num_agvs=8, batch_size=[3], seed=0),
+        SafetyFilter(
+            fallback="pibt",
+            pibt_mode="replan",
+            pibt_preference="distance_first",
+            pibt_stall_fallback=None,
+            pibt_seed=5,
+            executed_action_key=("agents", "executed"),
+        ),
+    )
+    values = DistanceValues(env.base_env.layout)
+    planner = PIBTPolicy(env.base_env.layout, seed=5)
+    td = env.reset()
+    for _ in range(100):
+        td = values(td)
+        expected = planner(td.clone())["agents", "action"]
+        td = env.step(td)
+        assert torch.equal(td["next", "agents", "executed"], expected)
+        td = td["next"]
+
+
+def test_distance_first_bad_values_are_refused():
+    from sdqn_torchrl.config import TrainConfig
+    from sdqn_torchrl.training.env_factory import pibt_options
+
+    with pytest.raises(ValueError, match="pibt_preference must be one of"):
+        SafetyFilter(fallback="pibt", pibt_preference="distance")
+    cfg = TrainConfig()
+    assert pibt_options(cfg)["pibt_preference"] == "values"
+    cfg.eval.pibt_preference = "distance"
+    with pytest.raises(ValueError, match="eval.pibt_preference must be one of"):
+        pibt_options(cfg)
