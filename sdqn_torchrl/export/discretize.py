@@ -47,7 +47,7 @@ def discretize_for_speck(
 
     Returns:
         ``nn.Sequential`` of Conv2d (integer-valued float weights in [-2^7, 2^7 - 1]), IAFSqueeze
-        (integer thresholds, |value| < 2^15), SumPool2d and a final Flatten if ``snn`` had one;
+        (integer thresholds, ``|value| < 2^15``), SumPool2d and a final Flatten if ``snn`` had one;
         input ``(B*T, C, H, W)`` like ``snn``.
 
     Examples:
