@@ -1,12 +1,12 @@
 """Every user-facing failure, through the command line: non-zero exit, the message, no traceback.
 
-The README's "Reliability" table lists these cases. Each case is its own process running the
-real entry point (``sdqn-train``, ``sdqn-convert``, ...) with ``sys.argv`` set, so the exit status
-and stderr are what a user sees. To keep ~25 processes affordable (a fresh interpreter spends
-3-6 s importing torch), one helper process imports everything once and ``fork()``s a child per
-case (two at a time); one case also runs as a plain ``python -m`` subprocess to show the two
-agree. The helper first makes a tiny training run and its trajectory dataset for the cases that
-need them.
+The table of the docs' Reliability page (``docs/components/reliability.md``) lists these cases.
+Each case is its own process running the real entry point (``sdqn-train``, ``sdqn-convert``, ...)
+with ``sys.argv`` set, so the exit status and stderr are what a user sees. To keep ~25 processes
+affordable (a fresh interpreter spends 3-6 s importing torch), one helper process imports
+everything once and ``fork()``s a child per case (two at a time); one case also runs as a plain
+``python -m`` subprocess to show the two agree. The helper first makes a tiny training run and its
+trajectory dataset for the cases that need them.
 """
 
 from __future__ import annotations
