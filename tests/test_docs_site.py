@@ -119,10 +119,11 @@ def test_front_page_renders_with_its_figure(browser):
     images = _images(browser)
     assert any("snn_1agv" in src for src, _, _ in images), images  # the README's picture
     assert not _broken(images), f"broken images on the front page: {_broken(images)}"
-    # the navigation reaches the components, the results and the API reference
-    links = {a.get_attribute("href") for a in browser.find_elements(By.CSS_SELECTOR, "a")}
+    # the navigation reaches the components, the results and the API reference (one script
+    # call: a WebDriver round trip per link is slow on a loaded machine)
+    links = browser.execute_script("return Array.from(document.links).map(a => a.href);")
     for target in ("getting_started.html", "results/learned_fleets.html", "api/index.html"):
-        assert any(href and href.endswith(target) for href in links), target
+        assert any(href.endswith(target) for href in links), target
 
 
 def test_api_page_shows_a_documented_class(browser):
@@ -131,10 +132,14 @@ def test_api_page_shows_a_documented_class(browser):
     _open(browser, API_PAGE)
     assert browser.find_element(By.TAG_NAME, "h1").text.startswith("sdqn_torchrl.envs")
     entry = browser.find_element(By.ID, "sdqn_torchrl.envs.RMFSEnv")  # the class's anchor
-    assert "RMFSEnv" in entry.text
-    body = browser.find_element(By.TAG_NAME, "body").text
-    assert "A robotic mobile fulfillment system" in body  # its docstring, rendered
-    assert "WarehouseLayout" in body
+    assert entry.is_displayed() and "RMFSEnv" in entry.text
+    # its docstring, rendered beside the signature (textContent: no layout of the long page)
+    doc = browser.execute_script(
+        "return document.getElementById('sdqn_torchrl.envs.RMFSEnv')"
+        ".closest('dl').querySelector('dd').textContent;"
+    )
+    assert "A robotic mobile fulfillment system" in doc, doc[:300]
+    assert browser.find_element(By.ID, "sdqn_torchrl.envs.WarehouseLayout").is_displayed()
     assert not _broken(_images(browser))
 
 
