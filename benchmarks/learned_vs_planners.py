@@ -17,6 +17,11 @@ For every fleet size of ``--agvs`` (``paper`` layout) and on one set of test job
   :func:`sdqn_torchrl.pipeline.convert.load_snn`, as ``sdqn-eval policy=snn`` does) behind the
   same shields.
 
+The PIBT shield breaks ties and sets agent priorities with its own seeded random stream
+(``SafetyFilter(pibt_seed=)``), so a network row behind it is one sample too: with
+``--shield-seeds N`` every network row behind the PIBT shield runs with shield seeds
+``0 .. N - 1`` and gets the same mean-and-range line as PIBT's seeds.
+
 Columns: completion degree, finished jobs, action length and makespan (means over finished
 jobs; :class:`~sdqn_torchrl.evaluation.JobMetrics`), collisions, the shield's override rate
 (its overrides per busy agent-step, as the shield counts them), and the time of one batched
@@ -226,6 +231,7 @@ def run_row(
     shield: str | None,
     policy: TensorDictModuleBase,
     stall_steps: int | None,
+    shield_seed: int | None = None,
 ) -> dict:
     """One row: ``policy`` (behind ``shield``) on the config's test jobs; metrics and timings."""
     from sdqn_torchrl.evaluation import evaluate_policy
@@ -242,7 +248,8 @@ def run_row(
     kwargs = {}
     if shield is not None:
         kwargs = shield_kwargs(cfg, shield)
-        env = add_shield(env, shield, **kwargs)
+        seeded = {"pibt_seed": shield_seed} if shield == "pibt" and shield_seed is not None else {}
+        env = add_shield(env, shield, **kwargs, **seeded)
         timer = ShieldTimer(next(t for t in env.transform if isinstance(t, SafetyFilter)))
     fingerprint = jobs_fingerprint(env, seed)
     timed = Timed(policy)
@@ -353,6 +360,8 @@ def markdown(rows: list[dict], header: dict) -> str:
         policy = r["policy"]
         if r.get("planner_seed") is not None and r.get("planner_seeds", 1) > 1:
             policy = f"{policy} (seed {r['planner_seed']})"
+        if r.get("shield_seed") is not None and r.get("shield_seeds", 1) > 1:
+            policy = f"{policy} (shield seed {r['shield_seed']})"
         lines.append(
             f"| {r['agvs']} | {policy} | {shield} | {r['jobs']} ({r['jobs_fingerprint']}) "
             f"| {100 * r['completion_degree']:.2f}% | {r['finished']}/{r['jobs']} "
@@ -380,15 +389,17 @@ def markdown(rows: list[dict], header: dict) -> str:
 
 
 def seed_summary(rows: list[dict]) -> list[str]:
-    """One line per fleet size and seeded planner run with several seeds: the mean action
-    length over the seeds and its range (finished jobs only; seeds with an unfinished job are
-    named, not averaged)."""
-    groups: dict[tuple[int, str], list[dict]] = {}
+    """One line per fleet size and row run with several seeds (PIBT's, or a network's shield
+    seeds): the mean action length over the seeds and its range (finished jobs only; seeds
+    with an unfinished job are named, not averaged)."""
+    groups: dict[tuple[int, str, str, str], list[dict]] = {}
     for r in rows:
-        if r.get("planner_seeds", 1) > 1:
-            groups.setdefault((r["agvs"], r["policy"]), []).append(r)
+        for kind in ("planner", "shield"):
+            if r.get(f"{kind}_seeds", 1) > 1:
+                key = (r["agvs"], r["policy"], r.get("shield", "none"), kind)
+                groups.setdefault(key, []).append(r)
     lines = []
-    for (agvs, policy), group in groups.items():
+    for (agvs, policy, shield, kind), group in groups.items():
         full = [r for r in group if r["finished"] == r["jobs"]]
         lengths = [r["action_length"] for r in full]
         text = (
@@ -397,10 +408,12 @@ def seed_summary(rows: list[dict]) -> list[str]:
             if lengths
             else "no seed finished every job"
         )
-        missing = [str(r["planner_seed"]) for r in group if r["finished"] != r["jobs"]]
+        missing = [str(r[f"{kind}_seed"]) for r in group if r["finished"] != r["jobs"]]
         if missing:
             text += f"; seeds with an unfinished job: {', '.join(missing)}"
-        lines.append(f"- {agvs} AGVs, {policy} over {len(group)} seeds: {text}.")
+        what = policy if kind == "planner" else f"{policy} behind the {shield} shield"
+        seeds = "seeds" if kind == "planner" else "shield seeds"
+        lines.append(f"- {agvs} AGVs, {what} over {len(group)} {seeds}: {text}.")
     return ["", *lines] if lines else []
 
 
@@ -453,10 +466,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=1,
         help="PIBT rows per fleet size, seeds cfg.seed .. cfg.seed + N - 1 (its random tie breaks)",
     )
+    parser.add_argument(
+        "--shield-seeds",
+        type=int,
+        default=1,
+        help="network rows behind the PIBT shield per fleet size, shield seeds 0 .. N - 1",
+    )
     parser.add_argument("--out", default="results/learned_vs_planners.md")
     args = parser.parse_args(argv)
     if args.planner_seeds < 1:
         raise SystemExit(f"--planner-seeds must be >= 1, got {args.planner_seeds}")
+    if args.shield_seeds < 1:
+        raise SystemExit(f"--shield-seeds must be >= 1, got {args.shield_seeds}")
     torch.set_num_threads(1)
     command = "python benchmarks/learned_vs_planners.py " + shlex.join(
         sys.argv[1:] if argv is None else argv
@@ -518,13 +539,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
         }
         seeds = range(int(cfg.seed), int(cfg.seed) + args.planner_seeds)
         plan = [
-            (p, None, seed)
+            (p, None, seed, None)
             for p in args.policies
             if p in PLANNER_ROWS
             for seed in (seeds if p == "pibt" else [None])
         ]
-        plan += [(p, s, None) for p in args.policies if p not in PLANNER_ROWS for s in args.shields]
-        for name, shield, seed in plan:
+        plan += [
+            (p, s, None, shield_seed)
+            for p in args.policies
+            if p not in PLANNER_ROWS
+            for s in args.shields
+            for shield_seed in (range(args.shield_seeds) if s == "pibt" else [None])
+        ]
+        for name, shield, seed, shield_seed in plan:
             if name in PLANNER_ROWS:
                 from sdqn_torchrl.modules.planners import make_planner
 
@@ -532,9 +559,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 policy = make_planner(name, cfg.env.layout, **kwargs)
             else:
                 policy = nets[name]["policy"]
-            row = run_row(cfg, name, shield, policy, args.stall_steps)
+            row = run_row(cfg, name, shield, policy, args.stall_steps, shield_seed)
             if seed is not None:
                 row.update(planner_seed=seed, planner_seeds=args.planner_seeds)
+            if shield_seed is not None:
+                row.update(shield_seed=shield_seed, shield_seeds=args.shield_seeds)
             rows.append(row)
             print(
                 {

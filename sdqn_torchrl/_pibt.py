@@ -109,7 +109,7 @@ def pibt_step(
     planned=None,
     proposal_zones=None,
     keep_agents=True,
-    distance_first=False,
+    distance_first=None,
 ):  # pragma: no cover - compiled
     """One PIBT step for ``N`` envs of ``A`` agents; returns the actions int64 ``[N, A]``.
 
@@ -137,9 +137,10 @@ def pibt_step(
             ``None``: everywhere.
         keep_agents: with ``minimal``, keep the agents whose proposal holds in an env whose
             joint proposal is unsafe (``False``: PIBT plans that env whole).
-        distance_first: every busy agent orders its candidates by distance first and by the
-            preference among moves of equal distance (the preference only breaks PIBT's ties);
-            ``proposal`` is still the preference's own first legal move.
+        distance_first: bool ``[N]``: in env ``n``, every busy agent orders its candidates by
+            distance first and by the preference among moves of equal distance (the preference
+            only breaks PIBT's ties); ``proposal`` is still the preference's own first legal
+            move. ``None``: nowhere.
     """
     n_envs, n_agents = cell.shape
     size = passable.shape[1]
@@ -165,6 +166,7 @@ def pibt_step(
     moving = np.empty(n_agents, dtype=np.bool_)
     fixed = np.empty(n_agents, dtype=np.bool_)
     for n in range(n_envs):
+        first = distance_first is not None and distance_first[n]
         # ---- per-agent candidate orders and priorities
         for i in range(n_agents):
             c = cell[n, i]
@@ -182,7 +184,7 @@ def pibt_step(
                 if idle[n, i] or t < 0:
                     score[a] = 1.0 if a == STAY else 0.0
                     second[a] = 0.0
-                elif (minimal and top[n, i]) or distance_first:
+                elif (minimal and top[n, i]) or first:
                     # distance first (the progress guarantee only needs a shortest-path move),
                     # the policy's choice among moves of equal distance
                     score[a] = -float(distance[load, t, v])
@@ -249,7 +251,7 @@ def pibt_step(
                             prop[i] = a
                             break
                     net_a = prop[i]
-                    if top[n, i] or distance_first:
+                    if top[n, i] or first:
                         has_top = has_top or top[n, i]
                         # the policy's own proposal, for the caller's override count
                         best_v = -np.inf
@@ -524,7 +526,12 @@ class PIBTPlanner:
             keep_agents: with ``minimal``, whether agents whose proposal holds are kept when
                 their env's joint proposal is unsafe (else PIBT plans that env whole).
             distance_first: order every busy agent's candidates by distance-to-go first, the
-                preference breaking ties only (PIBT with learned tie-breaks).
+                preference breaking ties only (PIBT with learned tie-breaks). That is PIBT's own
+                behaviour, including its rare deadlocks on dead-end zones, so in an env in which
+                an agent has stalled for more than ``4 * stall_fallback`` steps (fallback
+                included) every agent follows the preference again, without the stall
+                fallback, until that agent makes progress (no completeness argument: an
+                escape that works on the fleets measured, not a proof).
         """
         lead = position.shape[:-2]
         n_agents = position.shape[-2]
@@ -586,6 +593,16 @@ class PIBTPlanner:
             self.latched |= self.stalled > int(stall_fallback)
             top |= self.latched
         top &= ~idle
+        first = None
+        if distance_first:
+            first = np.ones(n_envs, dtype=np.bool_)
+            if stall_fallback is not None:
+                # a frozen env (PIBT's own deadlock): the policy's order, no fallback, until
+                # the stalled agent makes progress
+                escape = (self.stalled > 4 * int(stall_fallback)).any(-1)
+                first &= ~escape
+                top[escape] = False
+        self.last_distance_first = first
         use = use & ~top
         if proposal_zones == "after_stall":
             self.distrust |= self.latched.any(-1)
@@ -620,7 +637,7 @@ class PIBTPlanner:
             planned,
             zones_per_env,
             bool(keep_agents),
-            bool(distance_first),
+            first,
         )
         self.last_top = top
         self.last_proposal = proposal

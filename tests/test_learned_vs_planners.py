@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
+from tensordict.nn import TensorDictModuleBase
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "learned_vs_planners.py"
 
@@ -109,3 +111,37 @@ def test_seed_summary_averages_the_seeds_that_finished_every_job(script):
         "- 8 AGVs, pibt over 3 seeds: mean action length 4,050.0 (range 4,000.0 to 4,100.0); "
         "seeds with an unfinished job: 2."
     )
+
+
+def test_shield_seeds_seed_the_pibt_shield_and_get_their_own_summary(script, monkeypatch):
+    from sdqn_torchrl.transforms import SafetyFilter
+
+    seen = []
+    init = SafetyFilter.__init__
+
+    def spy(self, *args, **kwargs):
+        seen.append(kwargs.get("pibt_seed"))
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(SafetyFilter, "__init__", spy)
+    cfg = script.compose_config(2, ["eval.test_jobs=1", "eval.max_steps=20"])
+
+    class RandomValues(TensorDictModuleBase):
+        in_keys, out_keys = [("agents", "position")], [("agents", "action")]
+
+        def forward(self, td):
+            values = torch.rand(td["agents", "position"].shape[:-1] + (5,))
+            td["agents", "action_value"] = values
+            td["agents", "action"] = values.argmax(-1)
+            return td
+
+    policy = RandomValues()
+    rows = []
+    for seed in (0, 3):
+        row = script.run_row(cfg, "ann", "pibt", policy, None, shield_seed=seed)
+        rows.append({**row, "shield_seed": seed, "shield_seeds": 2})
+    assert [s for s in seen if s is not None] == [0, 3]
+    (line,) = [ln for ln in script.seed_summary(rows) if ln]
+    assert line.startswith("- 2 AGVs, ann behind the pibt shield over 2 shield seeds: ")
+    with pytest.raises(SystemExit, match="--shield-seeds must be >= 1"):
+        script.main(["--agvs", "2", "--policies", "pibt", "--shield-seeds", "0"])
