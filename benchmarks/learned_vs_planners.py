@@ -417,15 +417,22 @@ def seed_summary(rows: list[dict]) -> list[str]:
     return ["", *lines] if lines else []
 
 
-def parse_sources(items: list[str], overrides: list[str]) -> dict[int, FleetSource]:
-    """:data:`FLEETS` with ``--source N=DIR`` and ``--override N=KEY=VALUE`` applied."""
+def parse_sources(
+    items: list[str], overrides: list[str], snn_items: list[str] = ()
+) -> dict[int, FleetSource]:
+    """:data:`FLEETS` with ``--source N=DIR``, ``--snn-source N=DIR`` and ``--override
+    N=KEY=VALUE`` applied (``--snn-source`` after ``--source``: the SNN from another folder)."""
     fleets = dict(FLEETS)
-    for item in items:
-        agvs, sep, folder = item.partition("=")
-        if not sep or not agvs.isdigit() or not folder:
-            raise SystemExit(f"--source takes N=DIR (e.g. 8=runs/my_run), got {item!r}")
-        base = fleets.get(int(agvs), FleetSource(teacher=folder, snn=folder))
-        fleets[int(agvs)] = replace(base, teacher=folder, snn=folder)
+    for option, entries in (("--source", items), ("--snn-source", snn_items)):
+        for item in entries:
+            agvs, sep, folder = item.partition("=")
+            if not sep or not agvs.isdigit() or not folder:
+                raise SystemExit(f"{option} takes N=DIR (e.g. 8=runs/my_run), got {item!r}")
+            base = fleets.get(int(agvs), FleetSource(teacher=folder, snn=folder))
+            if option == "--source":
+                fleets[int(agvs)] = replace(base, teacher=folder, snn=folder)
+            else:
+                fleets[int(agvs)] = replace(base, snn=folder)
     for item in overrides:
         agvs, sep, override = item.partition("=")
         if not sep or not agvs.isdigit() or "=" not in override:
@@ -459,6 +466,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     parser.add_argument("--stall-steps", type=int, default=None, help="default: the evaluation's")
     parser.add_argument("--source", action="append", default=[], metavar="N=DIR")
+    parser.add_argument(
+        "--snn-source",
+        action="append",
+        default=[],
+        metavar="N=DIR",
+        help="the SNN of fleet N from this folder (its snn.json), the ANN from --source",
+    )
     parser.add_argument("--override", action="append", default=[], metavar="N=KEY=VALUE")
     parser.add_argument(
         "--planner-seeds",
@@ -482,7 +496,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     command = "python benchmarks/learned_vs_planners.py " + shlex.join(
         sys.argv[1:] if argv is None else argv
     )
-    fleets = parse_sources(args.source, args.override)
+    fleets = parse_sources(args.source, args.override, args.snn_source)
     learned = [p for p in args.policies if p not in PLANNER_ROWS]
     for agvs in args.agvs:
         if learned and agvs not in fleets:

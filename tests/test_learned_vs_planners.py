@@ -145,3 +145,11 @@ def test_shield_seeds_seed_the_pibt_shield_and_get_their_own_summary(script, mon
     assert line.startswith("- 2 AGVs, ann behind the pibt shield over 2 shield seeds: ")
     with pytest.raises(SystemExit, match="--shield-seeds must be >= 1"):
         script.main(["--agvs", "2", "--policies", "pibt", "--shield-seeds", "0"])
+
+
+def test_snn_source_takes_the_snn_from_another_folder(script):
+    fleets = script.parse_sources(["8=runs/ann"], ["8=eval.pibt_mode=minimal"], ["8=runs/snn"])
+    assert (fleets[8].teacher, fleets[8].snn) == ("runs/ann", "runs/snn")
+    assert fleets[8].overrides[-1] == "eval.pibt_mode=minimal"
+    with pytest.raises(SystemExit, match="--snn-source takes N=DIR"):
+        script.parse_sources([], [], ["runs/snn"])
