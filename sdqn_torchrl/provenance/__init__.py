@@ -1,7 +1,7 @@
 """Provenance of committed results: archive a run's artefacts, check every file's command.
 
-The convention (checked by ``tests/test_results_manifest.py``; the README's "Results" section
-shows it to users):
+The convention (checked by ``tests/test_results_manifest.py``; the documentation's results
+pages show it to users):
 
 * A **results folder** is a directory under ``results/`` holding a ``MANIFEST.yaml``; it covers
   every file below it that no deeper ``MANIFEST.yaml`` covers (``results/MANIFEST.yaml`` covers

@@ -13,6 +13,8 @@ scales: [1.0, 3.0, 5.0, 7.0]
 # fleet size -> results folder, or a list of them newest first (each file from the first
 # folder that has it; job rows merged by policy and shield); null: not run. fleet_*_v2: the
 # 200k-state students; fleet_8agv_v4/v5: the SNN-aware fine-tuned 8-AGV student.
+# These are the highest-CR SNNs (Table II's metric); the shortest fleets behind the PIBT shield
+# are the shielded-DDQN SNNs of results/shielded_rl/ (lower CR), in the planners tables below.
 fleet_runs:
   "1": results/protocol_1agv  # student 7 re-measured under the evaluation protocol
   "2": [results/fleet_2agv_v4/g_quantized, results/fleet_2agv_v3/snn_ft5, results/fleet_2agv_v3, results/fleet_2agv_v2, results/fleet_2agv]
@@ -48,11 +50,16 @@ latency: results/snn_latency.md
 # network and shield time per decision on the test jobs (benchmarks/learned_vs_planners.py)
 decisions: results/learned_vs_planners.json
 # planner tables, then the learned fleets against the planners on the same test jobs
-# (benchmarks/learned_vs_planners.py) and the shielded DDQN curves (benchmarks/shielded_curve.py)
+# (benchmarks/learned_vs_planners.py: the DAgger networks; then the shielded-DDQN networks and
+# their SNNs behind the distance-first PIBT shield, the fleets at or below PIBT) and the
+# shielded DDQN curves (benchmarks/shielded_curve.py)
 planners:
   - results/planner_job.md
   - results/learned_vs_planners.md
+  - results/shielded_rl/vs_planners_2_4agv.md
+  - results/shielded_rl/vs_planners_8agv.md
   - results/shielded_rl/curves.md
+  - results/shielded_rl/tiebreak_curve.md
 
 # The paper's own numbers (/work/shared/paper/sdqn-rmfs.tex, Tables I-III), as data.
 paper:
