@@ -31,37 +31,20 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import load_average  # noqa: E402
+from _common import load_average, results_header, validation_row  # noqa: E402
 
 ORDERS = ("values", "distance_first")
 
 
 def evaluate(cfg, policy, shield: dict | None) -> dict:
-    from sdqn_torchrl.evaluation import evaluate_policy
-    from sdqn_torchrl.streams import eval_stream
+    """``policy`` on the validation jobs, behind ``SafetyFilter(fallback="pibt", **shield)``."""
     from sdqn_torchrl.training.env_factory import make_eval_env
     from sdqn_torchrl.training.guided import add_shield
 
-    seed, _ = eval_stream(cfg, "validation")
     env = make_eval_env(cfg, safety_filter=False)
     if shield is not None:
         env = add_shield(env, "pibt", **shield)
-    m = evaluate_policy(
-        env,
-        policy,
-        seed=seed,
-        detect_cycles=False,
-        max_agent_actions=cfg.eval.max_agent_actions,
-        threads=1,
-    )
-    s = m.summary()
-    busy = sum(m.agent_actions)
-    return {
-        "finished": sum(m.finished),
-        "jobs": len(m.finished),
-        "action_length": s["action_length"],
-        "override_rate": sum(m.safety_overrides) / busy if shield is not None and busy else None,
-    }
+    return validation_row(cfg, policy, env=env, shielded=shield is not None)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -132,13 +115,12 @@ def main(argv: list[str] | None = None) -> None:
             print(lines[-1], flush=True)
     text = "\n".join(
         [
-            "# Preference order behind the PIBT shield, on validation jobs",
-            "",
-            f"Command: `{command}`",
-            "",
-            f"{start}; load average (1/5/15 min) {before} at the start, {load_average()} at the "
-            f"end; torch {torch.__version__}, 1 thread.",
-            "",
+            *results_header(
+                "Preference order behind the PIBT shield, on validation jobs",
+                command,
+                start,
+                before,
+            ),
             "Shield: `SafetyFilter(fallback='pibt')`, minimal mode, the run's stall fallback, no "
             f"age fallback, shield seed {args.shield_seed}. Order `values`: candidates by the "
             "network's action values; `distance_first`: by distance-to-go, the values breaking "

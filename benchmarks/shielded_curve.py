@@ -30,9 +30,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import load_average  # noqa: E402
+from _common import load_average, validation_row  # noqa: E402
 
-from sdqn_torchrl.evaluation import evaluate_policy  # noqa: E402
 from sdqn_torchrl.modules.planners import make_planner  # noqa: E402
 
 PLANNERS = ("pibt", "token_passing")
@@ -60,30 +59,16 @@ def run_config(run_dir: Path):
 
 def planner_lines(cfg) -> dict[str, dict]:
     """PIBT and token passing alone on the run's validation jobs."""
-    from sdqn_torchrl.streams import eval_stream
     from sdqn_torchrl.training.env_factory import make_eval_env
 
-    seed, _ = eval_stream(cfg, "validation")
     lines = {}
     for name in PLANNERS:
         env = make_eval_env(cfg, safety_filter=False)
         # PIBT breaks ties at random (seeded); token passing is deterministic
         kwargs = {"seed": int(cfg.seed)} if name == "pibt" else {}
         planner = make_planner(name, env.base_env.layout, **kwargs)
-        m = evaluate_policy(
-            env,
-            planner,
-            seed=seed,
-            detect_cycles=False,
-            max_agent_actions=cfg.eval.max_agent_actions,
-            threads=1,
-        )
-        s = m.summary()
-        lines[name] = {
-            "finished": sum(m.finished),
-            "jobs": len(m.finished),
-            "action_length": s["action_length"],
-        }
+        row = validation_row(cfg, planner, env=env)
+        lines[name] = {k: row[k] for k in ("finished", "jobs", "action_length")}
     return lines
 
 

@@ -34,21 +34,18 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import load_average  # noqa: E402
+from _common import load_average, results_header, validation_row  # noqa: E402
 from dagger_agreement import KEYS, read  # noqa: E402
 from shielded_curve import read_rows, run_config  # noqa: E402
 
-from sdqn_torchrl.evaluation import evaluate_policy  # noqa: E402
 from sdqn_torchrl.modules.planners import make_planner  # noqa: E402
 from sdqn_torchrl.training.guided import make_teacher  # noqa: E402
 
 
 def planner_row(cfg, name: str, shield: bool) -> dict:
     """``name`` (a teacher of the registry) on the run's validation jobs, alone or shielded."""
-    from sdqn_torchrl.streams import eval_stream
     from sdqn_torchrl.training.env_factory import make_eval_env
 
-    seed, _ = eval_stream(cfg, "validation")
     env = make_eval_env(cfg, safety_filter=shield)
     layout = env.base_env.layout
     # PIBT breaks ties at random (seeded by the run's seed); token passing is deterministic
@@ -56,22 +53,7 @@ def planner_row(cfg, name: str, shield: bool) -> dict:
         planner = make_planner("pibt", layout, seed=int(cfg.seed))
     else:
         planner = make_teacher(name, layout, seed=int(cfg.seed))
-    m = evaluate_policy(
-        env,
-        planner,
-        seed=seed,
-        detect_cycles=False,
-        max_agent_actions=cfg.eval.max_agent_actions,
-        threads=1,
-    )
-    s = m.summary()
-    busy = sum(m.agent_actions)
-    return {
-        "finished": sum(m.finished),
-        "jobs": len(m.finished),
-        "action_length": s["action_length"],
-        "override_rate": sum(m.safety_overrides) / busy if shield and busy else math.nan,
-    }
+    return validation_row(cfg, planner, env=env, shielded=shield)
 
 
 def ceiling(run: Path, last: int) -> dict:
@@ -155,13 +137,12 @@ def main(argv: list[str] | None = None) -> None:
         print(lines[-1], flush=True)
     text = "\n".join(
         [
-            "# Imitation ceiling per teacher, and the teacher's own plan behind the shield",
-            "",
-            f"Command: `{command}`",
-            "",
-            f"{start}; load average (1/5/15 min) {before} at the start, {load_average()} at the "
-            f"end; torch {torch.__version__}, 1 thread.",
-            "",
+            *results_header(
+                "Imitation ceiling per teacher, and the teacher's own plan behind the shield",
+                command,
+                start,
+                before,
+            ),
             "Per run, on its own validation jobs (the jobs keep-best selected on; no test job is "
             f"read). exact / set / stay: held-out agreement with the teacher, mean of the last "
             f"{args.last} DAgger rounds (each round's fresh states, shielded, scored before the "

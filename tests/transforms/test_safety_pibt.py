@@ -59,13 +59,16 @@ class RandomValues(torch.nn.Module):
         return td
 
 
-def test_distance_preferences_reproduce_pibt_policy_exactly():
-    # the replan mode is CS-PIBT: with distance preferences it is PIBT itself
+@pytest.mark.parametrize("preference", ["values", "distance_first"])
+def test_distance_preferences_reproduce_pibt_policy_exactly(preference):
+    # the replan mode is CS-PIBT: with distance preferences it is PIBT itself; distance first,
+    # equal values on equal distances leave PIBT's own random tie-breaks: PIBT again
     env = TransformedEnv(
         RMFSEnv("paper", num_agvs=8, batch_size=[4], seed=0),
         SafetyFilter(
             fallback="pibt",
             pibt_mode="replan",
+            pibt_preference=preference,
             pibt_stall_fallback=None,
             pibt_seed=5,
             executed_action_key=("agents", "executed"),
@@ -450,30 +453,6 @@ def test_distance_first_values_only_break_ties_among_shortest_moves(mode):
         ties += int((shortest.sum(-1) > 1)[busy].sum())
         td = step_mdp(td)
     assert ties > 0  # the case the option is for happened
-
-
-def test_distance_first_with_distance_values_is_pibt():
-    # equal values on equal distances leave PIBT's own random tie-breaks: PIBT exactly
-    env = TransformedEnv(
-        RMFSEnv("paper", num_agvs=8, batch_size=[3], seed=0),
-        SafetyFilter(
-            fallback="pibt",
-            pibt_mode="replan",
-            pibt_preference="distance_first",
-            pibt_stall_fallback=None,
-            pibt_seed=5,
-            executed_action_key=("agents", "executed"),
-        ),
-    )
-    values = DistanceValues(env.base_env.layout)
-    planner = PIBTPolicy(env.base_env.layout, seed=5)
-    td = env.reset()
-    for _ in range(100):
-        td = values(td)
-        expected = planner(td.clone())["agents", "action"]
-        td = env.step(td)
-        assert torch.equal(td["next", "agents", "executed"], expected)
-        td = td["next"]
 
 
 def test_distance_first_bad_values_are_refused():
