@@ -45,6 +45,7 @@ __all__ = [
     "TargetUpdate",
     "DaggerShield",
     "ShieldAction",
+    "ShieldedTraining",
     "check_algo",
 ]
 
@@ -105,12 +106,19 @@ class DaggerShield(StrEnum):
 
 
 class ShieldAction(StrEnum):
-    """What the replay stores as the action of a shielded transition (``algo.shield_action``).
+    """What a shielded run trains on as the action of a transition (``algo.shield_action``).
 
-    ``executed``: the action the shield let happen, so ``Q(s, a)`` is the value of executing
-    ``a`` and the TD target is ordinary Q-learning on the transitions the env really made.
-    ``proposal``: the network's own choice (pair it with ``algo.override_penalty``, so that a
-    proposal the shield changes is worth less).
+    ``executed``: the action the shield let happen (the filter's ``("agents",
+    "executed_action")``). For the Q-learners (DDQN / IQL, VDN, QMIX) ``Q(s, a)`` is then the
+    value of executing ``a``, and the TD target is ordinary Q-learning on the transitions the env
+    really made. For PPO (``ppo``, ``ippo``, ``mappo``) the loss reads the executed action and,
+    as its behaviour log-probability, ``log pi_old(executed | s)`` from the logits the actor
+    wrote while collecting; the ratio ``pi(executed | s) / pi_old(executed | s)`` is 1 before
+    the first update and clipped as usual, so PPO raises the probability of the moves the fleet
+    really made in proportion to their advantage.
+    ``proposal``: the policy's own choice (for PPO the sampled action and its log-probability:
+    the shield is part of the env, the on-policy gradient of the shielded env); pair it with
+    ``algo.override_penalty``, so that a proposal the shield changes is worth less.
     """
 
     executed = "executed"
@@ -157,8 +165,34 @@ class AlgoConfig:
 
 
 @dataclass
-class DDQNConfig(AlgoConfig):
-    """``algo=ddqn``: Double DQN + prioritized replay + target network (the paper's "DQN")."""
+class ShieldedTraining:
+    """The training shield and its reward terms: keys of DDQN, VDN, QMIX and PPO/IPPO/MAPPO.
+
+    ``shield``: the training env executes every joint action through this shield (a
+    :class:`~sdqn_torchrl.transforms.SafetyFilter` fallback, built by
+    :func:`~sdqn_torchrl.training.env_factory.make_train_env`); ``pibt``: the CS-PIBT shield
+    with the policy's ``("agents", "action_value")`` as each AGV's preference order (the
+    Q-values of the Q-learners, the actor's logits for PPO) and ``eval.pibt_age_fallback``, so
+    training jobs finish whatever the policy proposes; the explored (epsilon-greedy) or sampled
+    (PPO) action is put first in the preference order. ``shield_action``: what the learner
+    trains on (:class:`ShieldAction`). ``override_penalty``: reward minus this per agent-step
+    the shield overrides. ``step_cost``: reward minus this per busy-AGV action (the paper's
+    action length as a cost); 0: off.
+    """
+
+    shield: DaggerShield = DaggerShield.none
+    shield_action: ShieldAction = ShieldAction.executed
+    override_penalty: float = 0.0
+    step_cost: float = 0.0
+
+
+@dataclass
+class DDQNConfig(ShieldedTraining, AlgoConfig):
+    """``algo=ddqn``: Double DQN + prioritized replay + target network (the paper's "DQN").
+
+    Shielded RL with :class:`ShieldedTraining`'s keys: the replay stores one sample per busy
+    AGV-transition with the action of ``shield_action``.
+    """
 
     name: DQNName = DQNName.ddqn
     init_random_frames: int = 2_000
@@ -175,15 +209,8 @@ class DDQNConfig(AlgoConfig):
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_frames: int = 60_000
-    # shielded RL: the training env executes every joint action through this shield (a
-    # SafetyFilter fallback; "pibt": the CS-PIBT shield with the network's action values as
-    # preferences and eval.pibt_age_fallback), so training jobs finish whatever the network
-    # proposes; epsilon-greedy's random action is put first in the preference order
-    shield: DaggerShield = DaggerShield.none
-    shield_action: ShieldAction = ShieldAction.executed  # what the replay stores (see enum)
-    override_penalty: float = 0.0  # reward minus this per agent-step the shield overrides
-    # reward minus this per busy-AGV action (the paper's action length as a cost); 0: off
-    step_cost: float = 0.0
+    # the training shield and its reward terms (shield, shield_action, override_penalty,
+    # step_cost): ShieldedTraining
     # expert guidance: true only with algo=ddqn_guided (its keys; check_algo refuses it here)
     guided: bool = False
     # weights to start from: a policy file, or a run directory (its policy_best.pt when present,
@@ -237,8 +264,13 @@ class PolicyGradientConfig(AlgoConfig):
 
 
 @dataclass
-class PPOConfig(PolicyGradientConfig):
-    """``algo=ppo``: torchrl ``ClipPPOLoss``, ``ppo_epochs`` passes of shuffled minibatches."""
+class PPOConfig(ShieldedTraining, PolicyGradientConfig):
+    """``algo=ppo``: torchrl ``ClipPPOLoss``, ``ppo_epochs`` passes of shuffled minibatches.
+
+    Shielded training with :class:`ShieldedTraining`'s keys (also IPPO's and MAPPO's): the
+    actor's logits are the PIBT shield's preferences, and ``shield_action`` decides which action
+    and log-probability the loss reads (:class:`ShieldAction`).
+    """
 
     name: PPOName = PPOName.ppo
     clip_epsilon: float = 0.2
@@ -255,13 +287,18 @@ class A2CConfig(PolicyGradientConfig):
 
 
 @dataclass
-class VDNConfig(AlgoConfig):
+class VDNConfig(ShieldedTraining, AlgoConfig):
     """``algo=vdn``: value decomposition (torchrl ``VDNMixer`` + ``QMixerLoss``).
 
     One Q-network shared by all AGVs; the team's value is the sum of the AGVs' chosen values,
     trained with DQN on the team reward (the sum of the AGVs' rewards) until the warehouse's
     episode ends. The replay holds whole-warehouse transitions (every AGV's planes), so
     ``buffer_size`` counts ``num_agvs`` times the planes of a DDQN sample.
+
+    Shielded training with :class:`ShieldedTraining`'s keys (also QMIX's): the Q-values are the
+    PIBT shield's preferences and every AGV's action in a replay sample is the one of
+    ``shield_action`` (:class:`ShieldAction`), so the team target is attached to the joint
+    action that produced the next state.
     """
 
     name: VDNName = VDNName.vdn

@@ -54,10 +54,11 @@ from sdqn_torchrl.training.dqn_setup import (
     sync_target,
 )
 from sdqn_torchrl.training.env_factory import (
-    EXECUTED_ACTION,
     make_eval_env,
     make_train_env,
     observation_channels,
+    replay_action_key,
+    training_shield,
 )
 from sdqn_torchrl.training.exploration import BatchedEGreedyModule, ChosenActionFirst
 from sdqn_torchrl.training.guided import ExpertLabeller, agents_to_samples
@@ -180,16 +181,11 @@ def train_dqn(cfg: Any, run_dir: str | Path, on_eval: Callable[[dict], None] | N
         action_key=("agents", "action"),
     ).to(device)
     modules: list[nn.Module] = [actor, egreedy]
-    shield = str(getattr(algo, "shield", "none"))
-    if shield == "pibt":
+    if training_shield(algo) == "pibt":
         # the PIBT shield follows the action values: the explored action goes first
         modules.append(ChosenActionFirst())
     # shielded RL: the replay's action is what the shield executed, or the network's proposal
-    replay_action = (
-        EXECUTED_ACTION
-        if shield != "none" and str(getattr(algo, "shield_action", "executed")) == "executed"
-        else None
-    )
+    replay_action = replay_action_key(algo)
     if algo.guided:
         modules.append(ExpertLabeller(layout, teacher=algo.teacher, seed=cfg.seed, device=device))
     # collection runs without autograd bookkeeping at all (the collector only disables grad)

@@ -27,10 +27,45 @@ __all__ = [
     "make_train_env",
     "observation_channels",
     "pibt_options",
+    "replay_action_key",
+    "training_shield",
 ]
 
 #: where a training shield writes the action it executed (``SafetyFilter(executed_action_key=)``)
 EXECUTED_ACTION = ("agents", "executed_action")
+
+
+def training_shield(algo: Any) -> str:
+    """The training shield of ``algo`` (``algo.shield``; ``"none"`` for an algorithm without
+    the key).
+
+    Examples:
+        >>> from sdqn_torchrl.config import A2CConfig, QMIXConfig
+        >>> training_shield(QMIXConfig(shield="pibt")), training_shield(A2CConfig())
+        ('pibt', 'none')
+    """
+    return str(getattr(algo, "shield", "none"))
+
+
+def replay_action_key(algo: Any) -> tuple[str, str] | None:
+    """Where a learner reads the action it trains on: :data:`EXECUTED_ACTION` of the step's
+    ``"next"`` when a training shield runs with ``algo.shield_action=executed``; ``None``
+    (the policy's own ``("agents", "action")``) otherwise.
+
+    Examples:
+        >>> from sdqn_torchrl.config import DDQNConfig, MAPPOConfig
+        >>> replay_action_key(MAPPOConfig(shield="pibt"))
+        ('agents', 'executed_action')
+        >>> replay_action_key(DDQNConfig(shield="pibt", shield_action="proposal")) is None
+        True
+        >>> replay_action_key(DDQNConfig()) is None
+        True
+    """
+    if training_shield(algo) == "none":
+        return None
+    return (
+        EXECUTED_ACTION if str(getattr(algo, "shield_action", "executed")) == "executed" else None
+    )
 
 
 def pibt_options(cfg: Any) -> dict:
@@ -204,7 +239,7 @@ def make_env(
 def make_train_env(
     cfg: Any, batch_size: int, seed: int, *, device: str | torch.device | None = None
 ) -> RowMergeTransformedEnv:
-    """The training env of a DQN run: :func:`make_env` with the run's training shield and
+    """The training env of a run: :func:`make_env` with the run's training shield and
     reward terms (``algo.shield``, ``algo.step_cost``, ``algo.override_penalty``; algorithms
     without these keys get none).
 
@@ -223,7 +258,7 @@ def make_train_env(
         batch_size,
         seed,
         device=device,
-        shield=str(getattr(algo, "shield", "none")),
+        shield=training_shield(algo),
         step_cost=float(getattr(algo, "step_cost", 0.0)),
         override_penalty=float(getattr(algo, "override_penalty", 0.0)),
     )

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from sdqn_torchrl.modules import PaperQNet
+from sdqn_torchrl.modules import PaperActorNet, PaperQNet
 from sdqn_torchrl.training.checkpointing import CheckpointMismatchError
 from sdqn_torchrl.training.dqn import build_qnet
 from sdqn_torchrl.training.env_factory import observation_channels
@@ -153,15 +153,19 @@ def load_qnet(cfg: Any, path: str | Path) -> nn.Module:
     The network has ``cfg``'s observation planes and actions, the file's class and bias (a
     bias-free student loads under the teacher's ``model.bias=true``) and the layout's grid (a
     grid other than the file's needs ``model.grid_transfer=true``). A file of another
-    architecture fails naming what differs. Returns it on ``cfg.device`` in eval mode.
+    architecture fails naming what differs. A PPO actor (``PaperActorNet``, the ``policy.pt``
+    of ``algo=ppo|ippo|mappo``) loads as itself: its logits are the values its greedy policy
+    and a shield's preference order rank the moves by. Returns it on ``cfg.device`` in eval
+    mode.
     """
     path = Path(path)
     payload = _read_policy_file(path, None)
     arch = payload.get("architecture") or {}
     grid = _grid_for(cfg, path, tuple(arch.get("grid_shape", (16, 16))))
     channels, actions = observation_channels(cfg), cfg.env.num_actions
-    if arch.get("class") == "PaperQNet":
-        net = PaperQNet(channels, actions, grid, bias=arch["bias"])
+    if arch.get("class") in ("PaperQNet", "PaperActorNet"):
+        cls = PaperActorNet if arch["class"] == "PaperActorNet" else PaperQNet
+        net = cls(channels, actions, grid, bias=arch["bias"])
     else:
         net = build_qnet(cfg, channels, actions, grid)
     # the grid was checked by _grid_for (the weights do not depend on it)

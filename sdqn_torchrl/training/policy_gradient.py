@@ -29,6 +29,18 @@ that agent exactly as in the DQN targets, a collision-limit end is terminal for 
 ``max_steps`` truncation bootstraps. Then every AGV-transition becomes one sample (idle agents,
 phase 3, are dropped, as in DQN) and :class:`~torchrl.objectives.ClipPPOLoss` is optimised for
 ``ppo_epochs`` epochs of minibatches, or :class:`~torchrl.objectives.A2CLoss` once on the batch.
+
+Shielded training (PPO, IPPO, MAPPO: ``algo.shield``, ``algo.shield_action``,
+``algo.step_cost``, ``algo.override_penalty``, :class:`~sdqn_torchrl.config.algo.
+ShieldedTraining`) uses DDQN's plumbing: the env of
+:func:`~sdqn_torchrl.training.env_factory.make_train_env`, and a collection policy that writes
+the actor's logits as ``("agents", "action_value")``, the PIBT shield's preference order, with
+the sampled action first (:func:`shielded_collection_policy`). With ``shield_action=executed``
+(default) the loss reads the executed action and ``log pi_old(executed | s)`` from the
+collection-time logits (:func:`train_on_executed`); with ``proposal`` the sampled action and its
+log-probability (the shield is part of the env). The validation evaluation runs the greedy actor
+with its logits as the action values, as ``sdqn-eval`` loads a ``policy.pt`` (so an evaluation
+shield ranks the moves by the logits too).
 """
 
 from __future__ import annotations
@@ -40,7 +52,8 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.utils import NestedKey
 from torch import nn
 from torch.distributions import Categorical
 from torchrl.checkpoint import GlobalRNGState
@@ -56,7 +69,15 @@ from sdqn_torchrl.envs import PHASE_IDLE
 from sdqn_torchrl.modules import PaperActorNet, PaperValueNet
 from sdqn_torchrl.streams import stream_seed
 from sdqn_torchrl.training.checkpointing import VerifiedCheckpoint
-from sdqn_torchrl.training.env_factory import make_env, make_eval_env, observation_channels
+from sdqn_torchrl.training.dqn_setup import make_qvalue_actor
+from sdqn_torchrl.training.env_factory import (
+    make_eval_env,
+    make_train_env,
+    observation_channels,
+    replay_action_key,
+    training_shield,
+)
+from sdqn_torchrl.training.exploration import ChosenActionFirst
 from sdqn_torchrl.training.global_state import STATE, add_global_state, state_channels
 from sdqn_torchrl.training.loop import TrainingRun, check_batch, config_dict
 
@@ -68,12 +89,15 @@ __all__ = [
     "make_pg_loss",
     "make_gae",
     "agent_samples",
+    "shielded_collection_policy",
+    "train_on_executed",
     "train_policy_gradient",
 ]
 
 OBS = ("agents", "observation")
 ACTION = ("agents", "action")
 LOGITS = ("agents", "logits")
+ACTION_VALUE = ("agents", "action_value")  # a shield's preference order (SafetyFilter)
 LOG_PROB = ("agents", "action_log_prob")  # torchrl 0.15 naming (composite_lp_aggregate off)
 VALUE = ("agents", "state_value")
 ADVANTAGE = ("agents", "advantage")
@@ -272,6 +296,69 @@ def make_gae(cfg: Any, critic: ValueOperator | None) -> GAE:
     return gae
 
 
+def shielded_collection_policy(actor: ProbabilisticActor, shield: str) -> TensorDictModuleBase:
+    """The collection policy of a shielded run: ``actor``, then its logits copied to
+    ``("agents", "action_value")`` (the preference order of a ``pibt`` or ``best_safe``
+    shield), with the sampled action moved to the top for ``pibt``
+    (:class:`~sdqn_torchrl.training.exploration.ChosenActionFirst`: the shield executes the
+    sampled action when it is safe). ``shield="none"``: ``actor`` itself. The logits stay as
+    they were (the log-probabilities of :func:`train_on_executed` are read from them).
+
+    Examples:
+        >>> from sdqn_torchrl.config import PPOConfig, TrainConfig
+        >>> from sdqn_torchrl.training import make_env
+        >>> cfg = TrainConfig(algo=PPOConfig())
+        >>> env = make_env(cfg, batch_size=2, seed=0)
+        >>> actor, _ = make_actor_critic(cfg, env.full_action_spec_unbatched, (16, 16))
+        >>> td = shielded_collection_policy(actor, "pibt")(env.reset())
+        >>> bool((td["agents", "action_value"].argmax(-1) == td["agents", "action"]).all())
+        True
+    """
+    if shield == "none":
+        return actor
+    modules: list[TensorDictModuleBase] = [
+        actor,
+        TensorDictModule(torch.clone, in_keys=[LOGITS], out_keys=[ACTION_VALUE]),
+    ]
+    if shield == "pibt":
+        modules.append(ChosenActionFirst(action_key=ACTION, action_value_key=ACTION_VALUE))
+    return TensorDictSequential(*modules)
+
+
+def train_on_executed(batch: TensorDictBase, executed_key: NestedKey) -> TensorDictBase:
+    """``algo.shield_action=executed`` for PPO: the batch's action becomes the executed one.
+
+    Replaces ``("agents", "action")`` by the shield's executed action (``("next",
+    executed_key)``) and ``("agents", "action_log_prob")`` by its log-probability under the
+    collecting policy, ``log softmax(logits)[executed]`` of the logits the actor wrote at that
+    step, so ``ClipPPOLoss``'s ratio ``pi(executed | s) / pi_old(executed | s)`` compares the
+    same action (1 before the first update). In place; returns ``batch``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> logits = torch.log(torch.tensor([[[0.5, 0.25, 0.25]]]))
+        >>> batch = TensorDict({
+        ...     "agents": {"action": torch.tensor([[0]]), "logits": logits,
+        ...                "action_log_prob": torch.log(torch.tensor([[0.5]]))},
+        ...     "next": {"agents": {"executed_action": torch.tensor([[2]])}}}, [1])
+        >>> out = train_on_executed(batch, ("agents", "executed_action"))
+        >>> out["agents", "action"], out["agents", "action_log_prob"].exp()
+        (tensor([[2]]), tensor([[0.2500]]))
+    """
+    executed = batch.get("next").get(executed_key, None)
+    if executed is None:
+        raise KeyError(
+            f"train_on_executed: no ('next', {executed_key!r}) in the batch: the training env "
+            "needs a SafetyFilter with executed_action_key set (make_train_env does it)."
+        )
+    log_prob = batch.get(LOG_PROB)
+    old = Categorical(logits=batch.get(LOGITS)).log_prob(executed)
+    batch.set(ACTION, executed.to(batch.get(ACTION).dtype))
+    batch.set(LOG_PROB, old.to(log_prob.dtype).reshape(log_prob.shape))
+    return batch
+
+
 def agent_samples(batch: TensorDictBase) -> TensorDict:
     """One sample per AGV-transition: flatten ``[*B, A]`` of the ``agents`` group, drop idle agents.
 
@@ -290,7 +377,8 @@ def agent_samples(batch: TensorDictBase) -> TensorDict:
         tensor([1])
     """
     # the state's own flags of the previous step are no training input: keep the samples lean
-    agents = batch.get("agents").exclude("collision", "goal_reached")
+    # (nor a shield's preference order, a copy of the logits)
+    agents = batch.get("agents").exclude("collision", "goal_reached", "action_value")
     flat = agents.reshape(-1)
     keep = flat.get("phase").reshape(-1) != PHASE_IDLE
     flat = flat[keep]
@@ -347,7 +435,8 @@ def train_policy_gradient(
             f"{algo.ppo_epochs} and {algo.minibatch_size}"
         )
 
-    env = make_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
+    # the training shield and reward terms of algo (A2C's schema has none): make_train_env
+    env = make_train_env(cfg, cfg.env.num_envs, seed=stream_seed("train", cfg.seed), device=device)
     layout = env.base_env.layout
     actor, critic = make_actor_critic(cfg, env.full_action_spec_unbatched, layout.shape, device)
     actor_net, value_net = actor.module[0].module, critic.module
@@ -382,9 +471,14 @@ def train_policy_gradient(
     )
     run.start(checkpoint, architecture, eval_env=make_eval_env(cfg, device=device))
 
+    shield = training_shield(algo)
+    replay_action = replay_action_key(algo)
+    # the greedy policy: the argmax of the logits, with the logits as the action values (what
+    # an evaluation shield ranks the moves by), as sdqn-eval runs policy.pt
+    greedy = make_qvalue_actor(actor_net, cfg.env.num_actions)
+
     def evaluate() -> dict:
-        # the greedy policy: the mode (argmax of the logits) of the Categorical
-        return run.evaluate(actor, actor_net, policy_architecture)
+        return run.evaluate(greedy, actor_net, policy_architecture)
 
     def update(samples: TensorDict) -> dict[str, float]:
         """PPO: epochs x shuffled minibatches; A2C: one step on the whole batch."""
@@ -417,7 +511,7 @@ def train_policy_gradient(
         if algo.total_frames > run_state["frames"]:
             collector = Collector(
                 env,
-                actor,
+                shielded_collection_policy(actor, shield),
                 frames_per_batch=algo.frames_per_batch,
                 total_frames=-1,
                 device=device,
@@ -429,6 +523,8 @@ def train_policy_gradient(
                 frames = batch.numel()
                 run_state["frames"] += frames
                 run_state["episodes"] += int(batch.get(("next", "done")).sum())
+                if replay_action is not None:
+                    train_on_executed(batch, replay_action)
                 if centralised:
                     add_agent_state(batch)  # what the centralised critic reads, now and next
                 with torch.no_grad():

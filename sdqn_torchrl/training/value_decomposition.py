@@ -11,6 +11,13 @@ The team's episode is the warehouse's: a leg end is not terminal for the team (t
 to its next leg), only the root ``"terminated"`` (job done, or a collision-limit end) stops the
 bootstrap.
 
+Shielded training (``algo.shield``, ``algo.shield_action``, ``algo.step_cost``,
+``algo.override_penalty``: :class:`~sdqn_torchrl.config.algo.ShieldedTraining`) uses DDQN's
+plumbing: the env of :func:`~sdqn_torchrl.training.env_factory.make_train_env`, the Q-values as
+the PIBT shield's preferences (:class:`~sdqn_torchrl.training.exploration.ChosenActionFirst`
+puts the explored action first) and, with ``shield_action=executed``, the executed joint action
+in the replay (:func:`team_transitions`).
+
 The loop is :func:`train_value_decomposition`, on the skeleton every training loop shares
 (:class:`~sdqn_torchrl.training.loop.TrainingRun`): the DQN run's env, network, exploration,
 collector, evaluation and checkpoints, and one replay sample per warehouse-step (every AGV's
@@ -27,6 +34,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.checkpoint import GlobalRNGState
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -48,8 +56,14 @@ from sdqn_torchrl.training.dqn_setup import (
     make_qvalue_actor,
     seed_everything,
 )
-from sdqn_torchrl.training.env_factory import make_eval_env, make_train_env, observation_channels
-from sdqn_torchrl.training.exploration import BatchedEGreedyModule
+from sdqn_torchrl.training.env_factory import (
+    make_eval_env,
+    make_train_env,
+    observation_channels,
+    replay_action_key,
+    training_shield,
+)
+from sdqn_torchrl.training.exploration import BatchedEGreedyModule, ChosenActionFirst
 from sdqn_torchrl.training.global_state import STATE, add_global_state
 from sdqn_torchrl.training.inference import InferencePolicy
 from sdqn_torchrl.training.loop import TrainingRun, check_batch, config_dict
@@ -111,7 +125,9 @@ def build_mixer_objective(
     return loss_module, target_updater, make_adam(loss_module.parameters(), lr=algo.lr)
 
 
-def team_transitions(batch: TensorDictBase, global_state: bool = False) -> TensorDict:
+def team_transitions(
+    batch: TensorDictBase, global_state: bool = False, executed_key: NestedKey | None = None
+) -> TensorDict:
     """One replay sample per warehouse-step: what ``QMixerLoss`` reads, flattened to ``[M]``.
 
     Keeps every AGV's ``("agents", "observation" | "action")`` and the next planes, and writes
@@ -120,6 +136,12 @@ def team_transitions(batch: TensorDictBase, global_state: bool = False) -> Tenso
     ``"state"`` and ``("next", "state")`` (:func:`~sdqn_torchrl.training.global_state.
     warehouse_state`, bool). Everything else of the batch (the compact state, the per-agent leg
     flags) stays out of the replay.
+
+    ``executed_key``: shielded training. ``None`` keeps the policy's joint action (the
+    proposal); a key of the step's ``"next"`` (the training shield's ``executed_action_key``,
+    :data:`~sdqn_torchrl.training.env_factory.EXECUTED_ACTION`) stores the joint action the
+    shield executed as ``("agents", "action")``, so the team's TD target is attached to the
+    joint action that produced the next state.
 
     Examples:
         >>> from sdqn_torchrl.config import TrainConfig
@@ -134,6 +156,14 @@ def team_transitions(batch: TensorDictBase, global_state: bool = False) -> Tenso
     nxt = batch.get("next")
     reward = nxt.get(("agents", "reward")).sum(-2)  # [*B, A, 1] -> [*B, 1]
     current = {"agents": batch.get("agents").select("observation", "action")}
+    if executed_key is not None:
+        executed = nxt.get(executed_key, None)
+        if executed is None:
+            raise KeyError(
+                f"team_transitions: no ('next', {executed_key!r}) in the batch: the training env "
+                "needs a SafetyFilter with executed_action_key set (make_train_env does it)."
+            )
+        current["agents"].set("action", executed)
     following = {
         "agents": nxt.get("agents").select("observation"),
         "reward": reward,
@@ -213,7 +243,13 @@ def train_value_decomposition(
         annealing_num_steps=int(algo.eps_frames),
         action_key=("agents", "action"),
     ).to(device)
-    policy = InferencePolicy(actor, egreedy)
+    modules: list[nn.Module] = [actor, egreedy]
+    if training_shield(algo) == "pibt":
+        # the PIBT shield follows the Q-values: the explored action goes first (as DDQN's)
+        modules.append(ChosenActionFirst())
+    # shielded training: the replay's joint action is the executed one, or the proposal
+    replay_action = replay_action_key(algo)
+    policy = InferencePolicy(*modules)
     mixer = make_mixer(cfg, num_agvs, device)
     loss_module, target_updater, optimizer = build_mixer_objective(algo, net, mixer, num_actions)
     buffer = TensorDictReplayBuffer(
@@ -272,7 +308,9 @@ def train_value_decomposition(
                 run_state["frames"] += frames
                 run_state["episodes"] += int(batch.get(("next", "done")).sum())
                 egreedy.step(frames)
-                buffer.extend(team_transitions(batch, global_state=global_state))
+                buffer.extend(
+                    team_transitions(batch, global_state=global_state, executed_key=replay_action)
+                )
                 if len(buffer) >= algo.batch_size:
                     for _ in range(algo.updates_per_batch):
                         run_state["loss"] = update()
