@@ -388,7 +388,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for item in todo:
             if item[0] in PLANNERS:
                 name = item[0]
-                policy = make_planner(name, cfg.env.layout, seed=int(cfg.seed))
+                # PIBT breaks ties at random: seeded by cfg.seed (token passing has no RNG)
+                kwargs = {"seed": int(cfg.seed)} if name == "pibt" else {}
+                policy = make_planner(name, cfg.env.layout, **kwargs)
                 row = run_row(cfg, name, None, policy, None)
                 row.update(label=f"{name} (planner alone)")
             else:
