@@ -295,7 +295,7 @@ def markdown(rows: list[dict], header: dict) -> str:
         "`--train` one after another with `nice -n 10`, `OMP_NUM_THREADS=1`):",
         "",
         "```bash",
-        *header["train_commands"],
+        *(c for name, c in header["train_commands"].items() if name not in header["missing"]),
         "```",
     ]
     return "\n".join(lines) + "\n"
@@ -350,8 +350,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "frames": {n: frames[n] for n in args.agvs},
         "every": {n: every.get(n, max(frames[n] // 2, 1)) for n in args.agvs},
         "missing": [],
-        "train_commands": [
-            "sdqn-train "
+        # run name -> its training command (the README lists those of the runs it tables)
+        "train_commands": {
+            run_name(ln, n, s): "sdqn-train "
             + shlex.join(
                 [
                     *train_overrides(ln, n, frames[n], s, every.get(n)),
@@ -359,7 +360,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 ]
             )
             for ln, n, s in plan
-        ],
+        },
     }
     print(f"# {command}\n# CPU: {header['cpu']}; load average {header['load_start']}", flush=True)
     from sdqn_torchrl.modules.planners import make_planner

@@ -29,6 +29,9 @@ commands:
   - run: nice -n 5 python benchmarks/learned_vs_planners.py --agvs 4 --jobs 10 --policies pibt token_passing ann --shields pibt --planner-seeds 5 --source 4=results/shielded_rl/from_scratch_4agv --override 4=eval.pibt_mode=replan --override 4=eval.pibt_age_fallback=null --out results/shielded_rl/test_jobs_4agv.md
     writes: [shielded_rl/test_jobs_4agv.md, shielded_rl/test_jobs_4agv.json]
     note: from_scratch_4agv is an sdqn-archive copy of sdqn-train experiment=shielded_4agv algo.total_frames=500000 eval.every_frames=50000 checkpoint_every_frames=50000 hydra.run.dir=runs/shielded_4agv
+  - run: nice -n 10 python benchmarks/marl_table.py --agvs 2 8 --frames 2=40000 8=10240 --eval-every 8=10240 --train-shields pibt none --out results/marl/README.md
+    writes: [marl/README.md, marl/README.json, marl/README.csv]
+    note: the table of the runs in marl/<learner>_<n>agv_pibt, sdqn-archive copies (ARCHIVE.json) made by the same script with --train --archive --no-table, one run after another (their training commands are in README.md); the 2-AGV ddqn, vdn, qmix and ippo runs were trained by earlier invocations of it with another 8-AGV budget (8=20000, 8=20480; the driver was restarted to fit the time), whose 2-AGV training commands are the same; the runs without the shield (<learner>_<n>agv_none) were not trained (time), the table lists them as not trained
   - run: python benchmarks/quickstart_time.py --seeds 0 1 2 --out results/quickstart.md
     writes: [quickstart.md]
     note: the README's main job timed over three seeds on an idle machine; quickstart/ holds an earlier run's archived artefacts

@@ -42,9 +42,9 @@ def test_every_learner_composes_the_shielded_preset_s_setup(script):
 def test_a_learner_on_another_setup_is_refused(script, monkeypatch):
     original = script.train_overrides
 
-    def drifted(learner, agvs, frames, shield):
+    def drifted(learner, agvs, frames, shield, every=None):
         extra = ["shaping.distance=manhattan"] if learner == "ippo" else []
-        return [*original(learner, agvs, frames, shield), *extra]
+        return [*original(learner, agvs, frames, shield, every), *extra]
 
     monkeypatch.setattr(script, "train_overrides", drifted)
     with pytest.raises(SystemExit, match="ippo.*shaping"):
