@@ -43,6 +43,9 @@ commands:
   - run: nice -n 5 python benchmarks/teacher_ceiling.py results/shielded_rl/dagger_tpz_8agv results/shielded_rl/dagger_tp_8agv --out results/shielded_rl/teacher_ceiling.md
     writes: [shielded_rl/teacher_ceiling.md]
     note: dagger_tpz_8agv / dagger_tp_8agv are sdqn-archive copies of sdqn-train experiment=guided_8agv algo.teacher=token_passing_zones / token_passing encoder.pod_map=true encoder.others_loaded=true encoder.others_targets=true encoder.higher_priority=true, both stopped by SIGINT (18 and 19 DAgger rounds)
+  - run: nice -n 10 python benchmarks/marl_table.py --agvs 2 8 --frames 2=40000 8=10240 --eval-every 8=10240 --train-shields pibt none --out results/marl/README.md
+    writes: [marl/README.md, marl/README.json, marl/README.csv]
+    note: the table of the runs in marl/<learner>_<n>agv_pibt, sdqn-archive copies (ARCHIVE.json) made by the same script with --train --archive --no-table, one run after another (their training commands are in README.md); the 2-AGV ddqn, vdn, qmix and ippo runs were trained by earlier invocations of it with another 8-AGV budget (8=20000, 8=20480; the driver was restarted to fit the time), whose 2-AGV training commands are the same; the runs without the shield (<learner>_<n>agv_none) were not trained (time), the table lists them as not trained
   - run: python benchmarks/quickstart_time.py --seeds 0 1 2 --out results/quickstart.md
     writes: [quickstart.md]
     note: the README's main job timed over three seeds on an idle machine; quickstart/ holds an earlier run's archived artefacts
