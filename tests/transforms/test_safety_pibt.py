@@ -466,3 +466,39 @@ def test_distance_first_bad_values_are_refused():
     cfg.eval.pibt_preference = "distance"
     with pytest.raises(ValueError, match="eval.pibt_preference must be one of"):
         pibt_options(cfg)
+
+
+def test_distance_first_lets_a_frozen_env_follow_the_values():
+    # the same state again and again (nobody moved): once an agent has stalled for more than
+    # 4 x the stall limit, its env leaves the distance order; a fresh job restores it
+    import numpy as np
+
+    from sdqn_torchrl._pibt import PIBTPlanner
+
+    planner = PIBTPlanner(WarehouseLayout.load("paper"), seed=0)
+    state = dict(
+        position=torch.tensor([[[12, 6], [3, 3]], [[12, 6], [3, 3]]]),
+        target=torch.tensor([[[15, 6], [0, 1]], [[15, 6], [0, 1]]]),
+        loaded=torch.tensor([[True, False], [True, False]]),
+        phase=torch.tensor([[1, 0], [1, 0]]),
+        goal_reached=torch.zeros(2, 2, dtype=torch.bool),
+    )
+    values = torch.rand(2, 2, 5)
+    escaped = []
+    for step in range(30):
+        job_steps = torch.tensor([[0], [0]]) if step == 0 else torch.tensor([[step], [step]])
+        if step == 25:
+            job_steps[1] = 0  # env 1 starts a new job
+        planner(
+            **state,
+            job_steps=job_steps,
+            preference=values,
+            stall_fallback=4,
+            minimal=True,
+            distance_first=True,
+        )
+        escaped.append(~planner.last_distance_first)
+    escaped = torch.from_numpy(np.stack(escaped))
+    assert not escaped[:17].any()  # stalled for at most 16 = 4 x 4 steps
+    assert escaped[17:25].all()
+    assert bool(escaped[25:, 0].all()) and not escaped[25:, 1].any()
