@@ -5,25 +5,15 @@ A short step cap, one repeat and small fleets: a few seconds.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "eval_overhead.py"
+from tests.benchmark_scripts import benchmark_script
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("eval_overhead", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    try:
-        spec.loader.exec_module(module)
+    with benchmark_script("eval_overhead") as module:
         yield module
-    finally:
-        sys.modules.pop(spec.name, None)
 
 
 def test_tables_have_a_row_per_loop_pair_and_fleet(script, tmp_path):

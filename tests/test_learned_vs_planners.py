@@ -5,28 +5,19 @@ Planner rows only (no network is loaded), one job, a short step cap: a few secon
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "learned_vs_planners.py"
+from tests.benchmark_scripts import benchmark_script
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("learned_vs_planners", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses resolve their annotations through it
-    try:
-        spec.loader.exec_module(module)
+    with benchmark_script("learned_vs_planners") as module:
         yield module
-    finally:
-        sys.modules.pop(spec.name, None)
 
 
 def test_planner_rows_share_the_jobs(script, tmp_path):

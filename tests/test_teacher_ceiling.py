@@ -6,27 +6,19 @@ A hand-made run directory (2 AGVs, one 30-step validation job): a few seconds.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "teacher_ceiling.py"
+from tests.benchmark_scripts import benchmark_script
 
 
 @pytest.fixture(scope="module")
 def script():
-    sys.path.insert(0, str(SCRIPT.parent))
-    spec = importlib.util.spec_from_file_location("teacher_ceiling", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    try:
-        spec.loader.exec_module(module)
+    with benchmark_script("teacher_ceiling") as module:
         yield module
-    finally:
-        sys.path.remove(str(SCRIPT.parent))
 
 
 def _run_dir(tmp_path: Path, rounds: list[tuple[int, float]]) -> Path:
